@@ -62,6 +62,8 @@ class BusStatistics:
     frames_rx: int = 0
     frames_tx: int = 0
     frames_dropped: int = 0
+    syncs_unanswered: int = 0
+    """SYNCs found in a backlog behind a newer SYNC and not answered (real-time mode)."""
     bits_time_s: float = 0.0
     tick_busy_s: float = 0.0
     last_tick_busy_s: float = 0.0
@@ -119,6 +121,7 @@ class BusStatistics:
             "frames_rx": float(self.frames_rx),
             "frames_tx": float(self.frames_tx),
             "frames_dropped": float(self.frames_dropped),
+            "syncs_unanswered": float(self.syncs_unanswered),
             "ticks": float(self.ticks),
             "load": self.load,
             "max_tick_load": self.max_tick_load,

@@ -30,7 +30,7 @@ from enum import Enum
 
 from drivers.config import DEFAULT_DRIVES, DriveConfig
 from sim_bus.bus_timing import StuffingModel
-from sim_bus.faults import FaultSpec, faults_from_list
+from sim_bus.faults import FaultKind, FaultSpec, StallEmulator, faults_from_list
 from smdob.params import SPIN_SPEED_RAD_S
 from smdob.schema import Section
 
@@ -123,6 +123,15 @@ class EmulatorConfig:
             )
             ident.finish()
         faults = faults_from_list(section)
+        if timing is not TimingMode.REALTIME:
+            for index, spec in enumerate(faults):
+                if isinstance(spec, StallEmulator):
+                    raise section.error(
+                        f"faults[{index}].kind",
+                        FaultKind.STALL_EMULATOR.value,
+                        "a fault of a real-time emulator (timing: realtime); lockstep has "
+                        "no wall clock to stall",
+                    )
         section.finish()
         return cls(
             drives=tuple(drives),

@@ -15,7 +15,14 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
 - **realtime**: the plant advances on the wall clock (at every event and at least every
   period) whether or not SYNCs come, so late or missing SYNCs and commands have their
   physical effect. Answers are queued in a :class:`~sim_bus.bus_timing.TransmitScheduler`
-  and released in arbitration order, each at the end of its wire time.
+  and released in arbitration order, each at the end of its wire time. A real drive
+  samples on every SYNC within microseconds; this process can be descheduled for tens of
+  milliseconds and then find a backlog of SYNCs in its socket. Their sampling instants
+  have passed, so only the newest SYNC of a backlog is answered (the older ones are
+  counted in ``stats.syncs_unanswered``); the RPDOs in between are still handled in
+  order, so the drive latches the last command before the SYNC it answers. Answering the
+  whole backlog would send a burst of TPDOs that all carry the same, late sample, each
+  taken by the master as the answer to one of its later SYNCs.
 
 ``start()`` / ``stop()`` run the emulator on its own thread; :meth:`ArmEmulator.process`
 handles one frame synchronously (for tests that want no thread). :func:`run_emulator_process`
@@ -206,15 +213,29 @@ class ArmEmulator:
         stop = self._stop
         clock = time.perf_counter
         next_poll = 0.0
+        batch: list[can.Message] = []
+        msg: can.Message | None = None
         try:
             while not stop.is_set():
-                # Frames that arrived while this thread was not running (another thread
-                # held the GIL) are handled before the watchdogs look at their age, as a
-                # real drive's receive interrupt would have handled them on arrival.
+                # Frames that arrived while this thread was not running (descheduled, or
+                # another thread held the GIL) are handled before the watchdogs look at
+                # their age, as a real drive's receive interrupt would have handled them
+                # on arrival; of a backlog of SYNCs only the newest is answered.
+                if msg is not None:
+                    batch.append(msg)
+                    msg = None
                 pending = recv(0.0)
                 while pending is not None:
-                    self.process(pending)
+                    batch.append(pending)
                     pending = recv(0.0)
+                if batch:
+                    self.process_backlog(batch)
+                    batch.clear()
+                if self.faults.timed_faults:
+                    stall_s = self.faults.due_stall_s(clock() - self._t0)
+                    if stall_s > 0.0:
+                        time.sleep(stall_s)  # the injected stall: nothing runs, frames queue
+                        continue
                 with self.lock:
                     now = clock() - self._t0
                     self._transmit_due(now)
@@ -232,8 +253,6 @@ class ArmEmulator:
                         wake = min(wake, event)
                 timeout = min(REALTIME_MAX_WAIT_S, max(0.0, wake - (clock() - self._t0)))
                 msg = recv(timeout)
-                if msg is not None:
-                    self.process(msg)
         except (SmdobError, can.CanError, ValueError, ArithmeticError) as exc:
             self.errors.append(exc)
 
@@ -265,6 +284,27 @@ class ArmEmulator:
             self._advance(dt)
 
     # ------------------------------------------------------------------ receive
+
+    def process_backlog(self, frames: list[can.Message]) -> None:
+        """Handle frames received together, in order, answering only the newest SYNC.
+
+        A SYNC followed later in ``frames`` by another SYNC of the same COB-id is counted
+        in ``stats.syncs_unanswered`` and otherwise ignored: its instant has passed (see
+        the module docstring). Every other frame goes through :meth:`process`.
+        """
+        sync_cobs = self._sync_cobs
+        newest: dict[int, int] = {}
+        for index, frame in enumerate(frames):
+            if frame.arbitration_id in sync_cobs and not frame.is_remote_frame:
+                newest[frame.arbitration_id] = index
+        for index, frame in enumerate(frames):
+            cob = frame.arbitration_id
+            if cob in sync_cobs and newest.get(cob, index) > index and self._booted:
+                with self.lock:  # it still took its time on the wire
+                    self.stats.record(self.timing.frame_time_s(cob, frame.data), False)
+                    self.stats.syncs_unanswered += 1
+                continue
+            self.process(frame)
 
     def process(self, msg: can.Message) -> None:
         """Handle one received frame (bus thread; public for thread-less tests)."""

@@ -35,6 +35,7 @@ class FaultKind(Enum):
     STOP_HEARTBEAT = "stop_heartbeat"
     BUS_OFF = "bus_off"
     REFUSE_SDO = "refuse_sdo"
+    STALL_EMULATOR = "stall_emulator"
 
 
 class Direction(Enum):
@@ -143,6 +144,22 @@ class RefuseSdo:
     window: Window = Window()
 
 
+@dataclass(frozen=True, slots=True)
+class StallEmulator:
+    """The whole emulator stops for ``duration_s`` at ``at_s`` (real-time mode only).
+
+    It neither reads nor answers nor runs its timers meanwhile, as when the operating
+    system deschedules the emulator's process; frames the master sends meanwhile wait in
+    the socket. The plant's physics does not stop: at the end the plant is advanced over
+    the stall under the torques latched before it. This is a fault of the test rig, not
+    of a drive; it is there to test the master's handling of a feedback gap followed by
+    a backlog.
+    """
+
+    at_s: float
+    duration_s: float
+
+
 FrameFault = DropFrames | DelayFrames | CorruptPayload
 FaultSpec = (
     DropFrames
@@ -153,6 +170,7 @@ FaultSpec = (
     | StopHeartbeat
     | BusOff
     | RefuseSdo
+    | StallEmulator
 )
 
 FRAME_PASS: Final = 0
@@ -193,7 +211,7 @@ class FaultInjector:
         active = _Active(spec)
         if isinstance(spec, DropFrames | DelayFrames | CorruptPayload):
             self.frame_faults = (*self.frame_faults, active)
-        elif isinstance(spec, DriveFaultAt):
+        elif isinstance(spec, DriveFaultAt | StallEmulator):
             self.timed_faults = (*self.timed_faults, active)
         else:
             self.by_node = (*self.by_node, active)
@@ -276,6 +294,16 @@ class FaultInjector:
                 due.append(spec)
         return due
 
+    def due_stall_s(self, t_s: float) -> float:
+        """The duration of a :class:`StallEmulator` whose time has come (each once), or 0."""
+        for active in self.timed_faults:
+            spec = active.spec
+            if isinstance(spec, StallEmulator) and active.used == 0 and t_s >= spec.at_s:
+                active.used = 1
+                self.fired.append((t_s, spec))
+                return spec.duration_s
+        return 0.0
+
 
 def corrupt(data: bytes | bytearray, xor_mask: bytes, length: int | None) -> bytes:
     """``data`` with its first bytes XORed with ``xor_mask``, then cut or zero-padded."""
@@ -326,6 +354,7 @@ def fault_from_section(section: Section) -> FaultSpec:
     - ``freeze_encoder``, ``stop_heartbeat``, ``bus_off``: ``node`` + window keys.
     - ``drive_fault``: ``node``, ``at_s``, ``emcy_code``.
     - ``refuse_sdo``: ``node``, ``index``, ``subindex``, ``abort_code`` + window keys.
+    - ``stall_emulator``: ``at_s``, ``duration_s`` (real-time emulator only).
     """
     kind = section.enum("kind", FaultKind)
     spec: FaultSpec
@@ -349,6 +378,11 @@ def fault_from_section(section: Section) -> FaultSpec:
             section.int("node", min_value=1, max_value=127),
             section.float("at_s", min_value=0.0, unit="s"),
             section.int("emcy_code", 0x5441, min_value=1, max_value=0xFFFF),
+        )
+    elif kind is FaultKind.STALL_EMULATOR:
+        spec = StallEmulator(
+            section.float("at_s", min_value=0.0, unit="s"),
+            section.float("duration_s", min_value=0.0, min_exclusive=True, unit="s"),
         )
     elif kind is FaultKind.REFUSE_SDO:
         node = section.int("node", min_value=1, max_value=127)

@@ -11,6 +11,7 @@ import pytest
 from drivers.cia402 import objects as o
 from sim_bus.config import EmulatorConfig, TimingMode
 from sim_bus.emulator import ArmEmulator, TruthSample
+from sim_bus.faults import StallEmulator
 from sim_bus.testing import MiniMaster, launch
 
 SPIN = 10 * 65536
@@ -121,6 +122,41 @@ def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> Non
             if data[0] in (0x181, 0x182, 0x183):
                 got.append(data[0])
         assert got == [0x181, 0x182, 0x183]
+        assert emulator.errors == []
+    finally:
+        emulator.stop()
+        m.close()
+        ebus.shutdown()
+
+
+def test_realtime_backlog_of_syncs_is_answered_once() -> None:
+    """A stalled real-time emulator (StallEmulator) finds five SYNCs queued: it answers the
+    newest only (one TPDO per drive, not a burst of five carrying the same late sample)."""
+    cfg = EmulatorConfig(timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0))
+    channel = "sim_bus-backlog-test"
+    ebus = can.Bus(interface="virtual", channel=channel)
+    emulator = ArmEmulator(ebus, cfg)
+    m = MiniMaster(can.Bus(interface="virtual", channel=channel))
+    tpdos = (0x181, 0x182, 0x183)
+    try:
+        emulator.start()
+        for n in (1, 2, 3):
+            m.configure_contract(n)
+        m.nmt(o.NmtCommand.START)
+        stall = StallEmulator(at_s=0.0, duration_s=0.4)
+        emulator.faults.add(stall)
+        end = time.monotonic() + 5.0
+        while not any(spec is stall for _t, spec in emulator.faults.fired):
+            assert time.monotonic() < end, "the stall never began"
+            time.sleep(0.001)
+        m.drain()
+        n0 = len(m.collector.log)
+        for _ in range(5):
+            m.send(o.COB_SYNC, b"")
+        time.sleep(0.6)  # the stall ends; the answers are on the wire within ~1 ms
+        got = [cob for cob, _data in m.collector.log[n0:] if cob in tpdos]
+        assert sorted(got) == sorted(tpdos)  # one answer per drive
+        assert emulator.stats.syncs_unanswered == 4
         assert emulator.errors == []
     finally:
         emulator.stop()

@@ -8,7 +8,7 @@ import pytest
 from drivers.config import DEFAULT_DRIVES
 from sim_bus.bus_timing import BusTimingModel, StuffingModel, TransmitScheduler
 from sim_bus.config import EmulatorConfig, TimingMode
-from sim_bus.faults import DropFrames, Window
+from sim_bus.faults import DropFrames, StallEmulator, Window
 from sim_bus.object_dictionary import (
     Access,
     DriveProfile,
@@ -166,3 +166,26 @@ def test_emulator_config_from_section() -> None:
         EmulatorConfig.from_section(Section({"timing": "fast"}, "s.yaml", "emulator"), ())
     with pytest.raises(ConfigError, match="perod_s"):
         EmulatorConfig.from_section(Section({"perod_s": 0.001}, "s.yaml", "emulator"), ())
+
+
+def test_stall_emulator_fault_is_for_the_realtime_emulator_only() -> None:
+    fault = {"kind": "stall_emulator", "at_s": 1.5, "duration_s": 0.05}
+    cfg = EmulatorConfig.from_section(
+        Section({"timing": "realtime", "faults": [fault]}, "site.yaml", "emulator"),
+        DEFAULT_DRIVES,
+    )
+    assert cfg.faults == (StallEmulator(1.5, 0.05),)
+    with pytest.raises(ConfigError, match=r"emulator\.faults\[0\]\.kind.*timing: realtime"):
+        EmulatorConfig.from_section(
+            Section({"timing": "lockstep", "faults": [fault]}, "site.yaml", "emulator"),
+            DEFAULT_DRIVES,
+        )
+    with pytest.raises(ConfigError, match="duration_s"):
+        EmulatorConfig.from_section(
+            Section(
+                {"timing": "realtime", "faults": [{**fault, "duration_s": 0}]},
+                "site.yaml",
+                "emulator",
+            ),
+            DEFAULT_DRIVES,
+        )
