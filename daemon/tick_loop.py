@@ -426,15 +426,18 @@ class TickLoop:
                 if dt <= 0.0:
                     dt = period
                 t_prev = t_job
-                # Fresh feedback is used joint by joint; a joint whose TPDO is missing
-                # (within the feedback-timeout budget) is predicted from its last measured
-                # position with the filtered velocity, so the filter and the controller
-                # see no artificial stop and jump.
-                if complete or received[0]:
+                # Fresh feedback is used joint by joint. A joint whose TPDO is missing
+                # (within the feedback-timeout budget) is extrapolated from its last
+                # measured position with the held velocity, for the controller only: the
+                # velocity filter is told the sample is missing and differences the next
+                # measured sample against the last measured one (smdob.velocity_filter).
+                fresh1 = complete or received[0]
+                fresh2 = complete or received[1]
+                if fresh1:
                     q1 = positions[0]
                 else:
                     q1 += flt.v1 * dt
-                if complete or received[1]:
+                if fresh2:
                     q2 = positions[1]
                 else:
                     q2 += flt.v2 * dt
@@ -445,7 +448,7 @@ class TickLoop:
                     t_q3 = t_job
                 u1 = u2 = 0.0
                 if k < n_spin:
-                    flt.update(q1, q2, dt)
+                    flt.update(q1, q2, dt, fresh1, fresh2)
                 elif not started_run:
                     # torque from now on: every state re-initialised from the measurement
                     self.phase = Phase.APPROACH if approach > 0.0 else Phase.RUN
@@ -455,7 +458,7 @@ class TickLoop:
                     u1 = step.u_cmd1
                     u2 = step.u_cmd2
                 else:
-                    step.update(t_job, q1, q2, dt)
+                    step.update(t_job, q1, q2, dt, fresh1, fresh2)
                     u1 = step.u_cmd1
                     u2 = step.u_cmd2
                     if t_job >= 0.0 and self.phase is Phase.APPROACH:

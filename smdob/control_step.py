@@ -90,10 +90,21 @@ class ControlStep:
         self.u_cmd1 = self.u_cmd2 = 0.0
         self.u_applied1 = self.u_applied2 = 0.0
 
-    def update(self, t_s: float, q1: float, q2: float, dt_s: float) -> None:
-        """One tick at time ``t_s`` with measured positions (rad) ``dt_s`` after the last.
+    def update(
+        self,
+        t_s: float,
+        q1: float,
+        q2: float,
+        dt_s: float,
+        fresh1: bool = True,
+        fresh2: bool = True,
+    ) -> None:
+        """One tick at time ``t_s`` with positions (rad) ``dt_s`` after the last.
 
-        Tick-safe.
+        ``fresh1`` / ``fresh2`` False: that joint's position was not measured at this tick
+        (the caller passes its extrapolation); the velocity filter holds that joint's
+        estimate instead of differencing the extrapolation (see
+        :mod:`smdob.velocity_filter`). Tick-safe.
         """
         h1 = self._u_hist1
         h2 = self._u_hist2
@@ -104,7 +115,7 @@ class ControlStep:
         self.u_applied1 = ua1
         self.u_applied2 = ua2
         flt = self.filter
-        flt.update(q1, q2, dt_s)
+        flt.update(q1, q2, dt_s, fresh1, fresh2)
         v1 = flt.v1
         v2 = flt.v2
         traj = self.trajectory

@@ -7,6 +7,14 @@ the sample: v_k = v_{k−1} + a (raw_k − v_{k−1}), a = 1 − e^{−ωc Δt}.
 
 Δt is the true elapsed time handed in by the caller (after a missed deadline it is a
 multiple of the period), so a late tick does not corrupt the velocity.
+
+Only measured positions are differenced. When a joint's sample is missing at a tick
+(its TPDO did not arrive by the feedback deadline), the caller says so and the joint's
+estimate is held; the next measured sample is differenced against the last measured one
+over the whole time between them, Δt_eff = age + Δt, with a = 1 − e^{−ωc Δt_eff} (the same
+exact discretisation over the longer interval). A position extrapolated by the caller
+across the gap never enters the difference, so an extrapolation error cannot become a
+velocity spike when measurements resume.
 """
 
 from __future__ import annotations
@@ -19,7 +27,17 @@ from smdob.errors import ModelError
 class VelocityFilter:
     """Filtered velocities ``v1, v2`` (rad/s) of two joints from their positions (rad)."""
 
-    __slots__ = ("_a_nominal", "_cutoff", "_dt_nominal", "_q1", "_q2", "v1", "v2")
+    __slots__ = (
+        "_a_nominal",
+        "_age1_s",
+        "_age2_s",
+        "_cutoff",
+        "_dt_nominal",
+        "_q1",
+        "_q2",
+        "v1",
+        "v2",
+    )
 
     def __init__(self, cutoff_rad_s: float, period_s: float) -> None:
         if not (cutoff_rad_s > 0.0 and period_s > 0.0):
@@ -31,6 +49,8 @@ class VelocityFilter:
         self._a_nominal = 1.0 - math.exp(-cutoff_rad_s * period_s)
         self._q1 = 0.0
         self._q2 = 0.0
+        self._age1_s = 0.0
+        self._age2_s = 0.0
         self.v1 = 0.0
         self.v2 = 0.0
 
@@ -38,16 +58,49 @@ class VelocityFilter:
         """Restart from a measured position (and a velocity, zero for an arm at rest)."""
         self._q1 = q1
         self._q2 = q2
+        self._age1_s = 0.0
+        self._age2_s = 0.0
         self.v1 = v1
         self.v2 = v2
 
-    def update(self, q1: float, q2: float, dt_s: float) -> None:
-        """Take new encoder positions after ``dt_s`` seconds; updates ``v1, v2``. Tick-safe."""
-        a = self._a_nominal if dt_s == self._dt_nominal else 1.0 - math.exp(-self._cutoff * dt_s)
-        inv_dt = 1.0 / dt_s
-        v1 = self.v1
-        v2 = self.v2
-        self.v1 = v1 + a * ((q1 - self._q1) * inv_dt - v1)
-        self.v2 = v2 + a * ((q2 - self._q2) * inv_dt - v2)
-        self._q1 = q1
-        self._q2 = q2
+    def update(
+        self,
+        q1: float,
+        q2: float,
+        dt_s: float,
+        fresh1: bool = True,
+        fresh2: bool = True,
+    ) -> None:
+        """Take the positions of a tick ``dt_s`` seconds after the last; updates ``v1, v2``.
+
+        ``fresh1`` / ``fresh2`` False: that joint has no new measurement at this tick; its
+        position argument is ignored and its estimate held (module docstring). Tick-safe.
+        """
+        if fresh1:
+            dt1 = dt_s + self._age1_s
+            self._age1_s = 0.0
+            a = self._gain(dt1)
+            v1 = self.v1
+            self.v1 = v1 + a * ((q1 - self._q1) / dt1 - v1)
+            self._q1 = q1
+        else:
+            self._age1_s += dt_s
+        if fresh2:
+            dt2 = dt_s + self._age2_s
+            self._age2_s = 0.0
+            a = self._gain(dt2)
+            v2 = self.v2
+            self.v2 = v2 + a * ((q2 - self._q2) / dt2 - v2)
+            self._q2 = q2
+        else:
+            self._age2_s += dt_s
+
+    def _gain(self, dt_s: float) -> float:
+        """a = 1 − e^{−ωc Δt} (the nominal period's value is cached). Tick-safe."""
+        if dt_s == self._dt_nominal:
+            return self._a_nominal
+        return 1.0 - math.exp(-self._cutoff * dt_s)
+
+    def measured_age_s(self, joint: int) -> float:
+        """Time since joint ``joint``'s (0 or 1) last measured position was taken. Tick-safe."""
+        return self._age1_s if joint == 0 else self._age2_s

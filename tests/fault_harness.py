@@ -67,6 +67,7 @@ class SyncRecord:
     tau_nm: tuple[float, float, float]
     states: tuple[Cia402State, ...]
     q_rad: tuple[float, float, float]
+    qd_rad_s: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
 
 def _record(emulator: ArmEmulator, sample: TruthSample) -> SyncRecord:
@@ -76,6 +77,7 @@ def _record(emulator: ArmEmulator, sample: TruthSample) -> SyncRecord:
         sample.tau_nm,
         tuple(d.state for d in emulator.drives),
         sample.q_rad,
+        sample.qd_rad_s,
     )
 
 
