@@ -16,6 +16,7 @@ Pure layout arithmetic and views; :func:`ring_views` is not for the tick.
 
 from __future__ import annotations
 
+import mmap
 import struct
 from dataclasses import dataclass
 from multiprocessing.shared_memory import SharedMemory
@@ -82,16 +83,22 @@ class RingViews:
         self.can: memoryview[int] = buf[layout.can_offset : layout.size]
 
     def prefault(self) -> None:
-        """Write zeros over the whole segment, so that the tick's first write into each
-        page does not take a page fault (tmpfs allocates pages on first touch; about
-        0.1 µs per tick slot otherwise). Not for the tick."""
+        """Write to every page of the segment (its first byte, rewritten with its own
+        value), so that the tick's first write into each page does not take a page fault
+        (tmpfs allocates pages on first touch; about 0.1 µs per tick slot otherwise).
+
+        Allocates nothing. It used to copy from a 1 MiB zero buffer (and a 0.5 MiB slice
+        of it): the recorder is built on a short-lived thread, which glibc gives its own
+        malloc arena, and once a freed mmap-ed block has raised glibc's dynamic mmap
+        threshold such buffers come from that arena's heap, whose free top stays resident
+        below the raised trim threshold (``malloc_trim`` does not return it either): about
+        1.5 MB per arena, 2.6 MB in all over the first jobs. Not for the tick.
+        """
         buf = self.shm.buf
         if buf is None:
             return
-        zeros = bytes(1 << 20)
-        for offset in range(0, len(buf), len(zeros)):
-            n = min(len(zeros), len(buf) - offset)
-            buf[offset : offset + n] = zeros[:n]
+        for offset in range(0, len(buf), mmap.PAGESIZE):
+            buf[offset] = buf[offset]
 
     def release(self) -> None:
         """Release the views (any row views made from ``ticks`` must be released first)
