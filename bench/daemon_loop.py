@@ -122,10 +122,16 @@ def bench_session(site: SiteConfig, bus: str, fifo: int = 0) -> Iterator[Session
 
 
 def realtime_run(
-    bus: str, duration_s: float, bare: bool, feedback_fraction: float, fifo: int = 0
+    bus: str,
+    duration_s: float,
+    bare: bool,
+    feedback_fraction: float,
+    fifo: int = 0,
+    keep_dir: Path | None = None,
 ) -> dict[str, object]:
     """One real-time job with the recorder on, and the bare loop next to it (all processes
-    under SCHED_FIFO ``fifo`` when > 0)."""
+    under SCHED_FIFO ``fifo`` when > 0). ``keep_dir``: write the recording there and keep
+    it (default: a temporary directory)."""
     policy = set_fifo(fifo)
     interface, channel = BUS_CHANNELS[bus]
     site = bench_site(
@@ -137,7 +143,10 @@ def realtime_run(
     bare_proc = start_process(period, wall_s, fifo) if bare else None
     with tempfile.TemporaryDirectory() as tmp, bench_session(site, bus, fifo) as sess:
         outcome, _ = run_bench_job(
-            sess, job, Path(tmp), on_start=bare_proc.go if bare_proc is not None else None
+            sess,
+            job,
+            keep_dir if keep_dir is not None else Path(tmp),
+            on_start=bare_proc.go if bare_proc is not None else None,
         )
         if outcome.recording is None:
             raise RuntimeError("no recording")
@@ -246,6 +255,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--fifo", type=int, default=0, help="realtime: SCHED_FIFO priority of every process"
     )
+    parser.add_argument(
+        "--keep-recording", type=Path, default=None, help="realtime: keep the MCAP in this dir"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.mode == "lockstep":
@@ -258,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
                 not args.no_bare,
                 args.feedback_deadline_fraction,
                 args.fifo,
+                args.keep_recording,
             ),
             args.json,
         )

@@ -7,7 +7,7 @@ bus:
   interface: virtual
   channel: smdob
   bitrate_bps: 1000000
-  # Worst-case stuffing: SYNC + 3 RPDO + 3 TPDO = 765 us per tick, 76.5 % at 1 kHz.
+  # Worst-case stuffing: SYNC (with counter) + 3 RPDO + 3 TPDO = 775 us per tick, 77.5 % at 1 kHz.
   load_ceiling: 0.80
   options: {}
 nodes:
@@ -50,6 +50,10 @@ protocol:
   rpdo_timeout_ms: 20
   abort_connection_option: 3   # quick stop
   master_node_id: 127
+  # SYNC with a counter (0x1019 = 240); the drives echo its two low bits in statusword
+  # bits 14-15 (0x2011, the emulated drive's EDS), so a stale TPDO is recognised.
+  # false for drives without such an echo.
+  sync_counter_echo: true
 tick:
   rate_hz: 1000
   clock: lockstep

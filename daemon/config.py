@@ -246,6 +246,7 @@ DEFAULT_SITE: Final[Mapping[str, object]] = MappingProxyType(
             "rpdo_timeout_ms": 20,
             "abort_connection_option": 3,
             "master_node_id": 127,
+            "sync_counter_echo": True,
         },
         "tick": {
             "rate_hz": 1000,
@@ -311,7 +312,7 @@ def parse_site(data: object, file: str) -> SiteConfig:
         emulator = copy.deepcopy(dict(raw))
     top.finish()
     _check_protocol_against_tick(protocol_section, protocol, tick, nodes)
-    _check_bus_budget(top, bus, nodes, tick)
+    _check_bus_budget(top, bus, nodes, tick, protocol.sync_counter_echo)
     return SiteConfig(
         bus_protocol=bus_protocol,
         bus=bus,
@@ -461,12 +462,15 @@ def _check_protocol_against_tick(
         )
 
 
-def tick_frames_bus_time_s(bus: BusConfig, nodes: tuple[DriveConfig, ...]) -> float:
-    """Worst-case bus time of one tick: SYNC, one RPDO1 and one TPDO1 per drive (s).
+def tick_frames_bus_time_s(
+    bus: BusConfig, nodes: tuple[DriveConfig, ...], sync_counter: bool = False
+) -> float:
+    """Worst-case bus time of one tick: SYNC (with its counter byte when ``sync_counter``),
+    one RPDO1 and one TPDO1 per drive (s).
 
     Every frame is charged its maximum bit stuffing (55 + 10n bits, CAN-TIMING.md).
     """
-    bits = frame_bits(0)  # SYNC
+    bits = frame_bits(1 if sync_counter else 0)  # SYNC
     for node in nodes:
         rpdo = _TORQUE_RPDO_BYTES if node.role is DriveRole.JOINT_TORQUE else _VELOCITY_RPDO_BYTES
         bits += frame_bits(rpdo) + frame_bits(_TPDO_BYTES)
@@ -474,11 +478,16 @@ def tick_frames_bus_time_s(bus: BusConfig, nodes: tuple[DriveConfig, ...]) -> fl
 
 
 def _check_bus_budget(
-    top: Section, bus: BusConfig, nodes: tuple[DriveConfig, ...], tick: TickConfig
+    top: Section,
+    bus: BusConfig,
+    nodes: tuple[DriveConfig, ...],
+    tick: TickConfig,
+    sync_counter: bool,
 ) -> None:
-    load = tick_frames_bus_time_s(bus, nodes) * tick.rate_hz
+    per_tick_s = tick_frames_bus_time_s(bus, nodes, sync_counter)
+    load = per_tick_s * tick.rate_hz
     if load > bus.load_ceiling:
-        max_rate = math.floor(bus.load_ceiling / tick_frames_bus_time_s(bus, nodes))
+        max_rate = math.floor(bus.load_ceiling / per_tick_s)
         raise BusBudgetError(
             top.file,
             top.key_path("tick.rate_hz"),

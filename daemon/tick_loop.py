@@ -2,7 +2,13 @@
 
 Each tick has three phases, as ros2_control's read → update → write:
 
-* **read**: SYNC, then every drive's TPDO before the feedback deadline;
+* **read**: SYNC, then every drive's TPDO before the feedback deadline, which is kept on
+  the tick's grid (the scheduled start plus the site's fraction of the period), so that a
+  late wake-up shortens the wait instead of pushing the next tick late too. A joint whose
+  TPDO missed the deadline is extrapolated for the controller with its held velocity; if
+  the TPDO arrives before the next SYNC, the next tick uses it at its own sampling
+  instant (``feedback_late``). The velocity filter only ever differences measured
+  samples;
 * **update**: velocity filter, trajectory, nominal controller (eq. (4)), observer, limits
   (:class:`smdob.control_step.ControlStep`), and the safety checks;
 * **write**: the RPDOs.
@@ -329,6 +335,8 @@ class TickLoop:
         started_run = False
         slot = None
         received = proto.feedback_received
+        late_fb = proto.feedback_late
+        realtime = clock.kind is ClockKind.REALTIME
         q1 = positions[0]
         q2 = positions[1]
         q3_prev = positions[2]
@@ -388,7 +396,14 @@ class TickLoop:
                     proto.begin_tick()
                     mono_sync = monotonic()
                     t_sync = clock.now() - job_origin
-                    complete = proto.collect_feedback(mono_sync + fb_deadline)
+                    # The feedback deadline is kept on the tick's grid: a tick that woke
+                    # late waits that much less, so that its lateness is not carried into
+                    # the next tick (what arrives later is the next tick's late sample).
+                    fb_until = mono_sync + fb_deadline
+                    if realtime:
+                        on_grid = clock.to_wall(deadline) + fb_deadline
+                        fb_until = min(fb_until, on_grid)
+                    complete = proto.collect_feedback(fb_until)
                 except BusError as exc:
                     complete = False
                     if fault is None:
@@ -421,7 +436,7 @@ class TickLoop:
                             break
                 # ---------------------------------------------------------- update
                 t0 = perf()
-                t_job = t_first + (t_sync if clock.kind is ClockKind.REALTIME else k * period)
+                t_job = t_first + (t_sync if realtime else k * period)
                 dt = t_job - t_prev
                 if dt <= 0.0:
                     dt = period
@@ -431,24 +446,39 @@ class TickLoop:
                 # measured position with the held velocity, for the controller only: the
                 # velocity filter is told the sample is missing and differences the next
                 # measured sample against the last measured one (smdob.velocity_filter).
+                # A sample of the previous SYNC that arrived after that tick gave up on it
+                # (feedback_late) is used at its own sampling instant, dt ago, and
+                # extrapolated over dt for the controller.
+                lag1 = lag2 = 0.0
                 fresh1 = complete or received[0]
-                fresh2 = complete or received[1]
                 if fresh1:
                     q1 = positions[0]
+                elif late_fb[0]:
+                    fresh1 = True
+                    lag1 = dt
+                    q1 = positions[0] + flt.v1 * dt
                 else:
                     q1 += flt.v1 * dt
+                fresh2 = complete or received[1]
                 if fresh2:
                     q2 = positions[1]
+                elif late_fb[1]:
+                    fresh2 = True
+                    lag2 = dt
+                    q2 = positions[1] + flt.v2 * dt
                 else:
                     q2 += flt.v2 * dt
-                if complete or received[2]:
-                    dt3 = t_job - t_q3
-                    spin_rad_s = (positions[2] - q3_prev) / (dt3 if dt3 > 0.0 else period)
-                    q3_prev = positions[2]
-                    t_q3 = t_job
+                fresh3 = complete or received[2]
+                if fresh3 or late_fb[2]:
+                    t_s3 = t_job if fresh3 else t_job - dt
+                    dt3 = t_s3 - t_q3
+                    if dt3 > 0.0:
+                        spin_rad_s = (positions[2] - q3_prev) / dt3
+                        q3_prev = positions[2]
+                        t_q3 = t_s3
                 u1 = u2 = 0.0
                 if k < n_spin:
-                    flt.update(q1, q2, dt, fresh1, fresh2)
+                    flt.update(q1, q2, dt, fresh1, fresh2, lag1, lag2)
                 elif not started_run:
                     # torque from now on: every state re-initialised from the measurement
                     self.phase = Phase.APPROACH if approach > 0.0 else Phase.RUN
@@ -458,7 +488,7 @@ class TickLoop:
                     u1 = step.u_cmd1
                     u2 = step.u_cmd2
                 else:
-                    step.update(t_job, q1, q2, dt, fresh1, fresh2)
+                    step.update(t_job, q1, q2, dt, fresh1, fresh2, lag1, lag2)
                     u1 = step.u_cmd1
                     u2 = step.u_cmd2
                     if t_job >= 0.0 and self.phase is Phase.APPROACH:

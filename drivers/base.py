@@ -171,6 +171,11 @@ class DriveProtocol(ABC):
         """Decoded power state of each drive."""
         self.feedback_received: list[bool] = [False] * n_joints
         """Whether this tick's feedback of each joint has arrived."""
+        self.feedback_late: list[bool] = [False] * n_joints
+        """Set by begin_tick: the joint's feedback of the previous tick arrived after that
+        tick gave up on it and before this tick's synchronisation frame, so it is the
+        sample of the previous SYNC. ``positions_rad`` holds it until this tick's own
+        feedback arrives (``feedback_received``)."""
         self.command_torque_nm: list[float] = [0.0] * n_joints
         """Torque to command for each torque joint at the next send_commands() (N m)."""
         self.command_velocity_rad_s: list[float] = [0.0] * n_joints

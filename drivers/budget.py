@@ -32,9 +32,12 @@ def rpdo_length(drive: DriveConfig) -> int:
     return RPDO1_TORQUE_STRUCT.size
 
 
-def tick_frames(drives: Sequence[DriveConfig]) -> list[tuple[int, bytes]]:
-    """The (COB-id, payload) of every frame of one tick, with all-zero payloads."""
-    frames: list[tuple[int, bytes]] = [(COB_SYNC, b"")]
+def tick_frames(
+    drives: Sequence[DriveConfig], sync_counter: bool = False
+) -> list[tuple[int, bytes]]:
+    """The (COB-id, payload) of every frame of one tick, with all-zero payloads
+    (``sync_counter``: the SYNC carries its one-byte counter)."""
+    frames: list[tuple[int, bytes]] = [(COB_SYNC, bytes(1) if sync_counter else b"")]
     frames += [(cob_rpdo1(d.node_id), bytes(rpdo_length(d))) for d in drives]
     frames += [(cob_tpdo1(d.node_id), bytes(TPDO1_STRUCT.size)) for d in drives]
     return frames
@@ -74,9 +77,14 @@ class TickBudget:
         )
 
 
-def tick_budget(drives: Sequence[DriveConfig], tick_rate_hz: float, bus: BusConfig) -> TickBudget:
+def tick_budget(
+    drives: Sequence[DriveConfig],
+    tick_rate_hz: float,
+    bus: BusConfig,
+    sync_counter: bool = False,
+) -> TickBudget:
     """Nominal, exact and worst-case bus time of one tick at the bus's bit rate."""
-    frames = tick_frames(drives)
+    frames = tick_frames(drives, sync_counter)
     nominal_bits = sum(frame_bits(len(data), worst_case=False) for _, data in frames)
     return TickBudget(
         frames=len(frames),
@@ -94,13 +102,14 @@ def check_bus_budget(
     bus: BusConfig,
     file: str,
     key: str = "tick_rate_hz",
+    sync_counter: bool = False,
 ) -> TickBudget:
     """Return the tick's budget, or raise BusBudgetError if its worst-case load is too high.
 
     The error names the file and key and carries the numbers: µs per tick, load %,
     ceiling % and the highest tick rate that would fit.
     """
-    budget = tick_budget(drives, tick_rate_hz, bus)
+    budget = tick_budget(drives, tick_rate_hz, bus, sync_counter)
     if budget.worst_load > bus.load_ceiling:
         raise BusBudgetError(
             file,

@@ -99,6 +99,12 @@ class ProtocolTiming:
     ``abort_connection_option`` is written to 0x6007 (1 fault, 2 disable voltage,
     3 quick stop). ``bootup_timeout_s`` bounds the wait for boot-up after an NMT reset and
     ``enobufs_limit`` is the number of consecutive ENOBUFS send failures taken as a dead bus.
+
+    ``sync_counter_echo``: the SYNC carries a counter (0x1019 = 240) and every drive echoes
+    its two low bits in statusword bits 14-15 of the TPDO1 that answers it (manufacturer
+    object 0x2011 of the emulated drive), so the master knows which SYNC each sample
+    belongs to and drops stale ones. Only for drives that have such an echo; without it
+    the master assumes a TPDO answers the latest SYNC.
     """
 
     sdo_timeout_s: float = 0.5
@@ -112,6 +118,7 @@ class ProtocolTiming:
     master_node_id: int = 0x7F
     bootup_timeout_s: float = 2.0
     enobufs_limit: int = 10
+    sync_counter_echo: bool = False
 
 
 DEFAULT_DRIVES: tuple[DriveConfig, ...] = (
@@ -286,6 +293,7 @@ def protocol_timing_from_section(section: Section) -> ProtocolTiming:
             "bootup_timeout_s", d.bootup_timeout_s, min_value=0.001, unit="s"
         ),
         enobufs_limit=section.int("enobufs_limit", d.enobufs_limit, min_value=1),
+        sync_counter_echo=section.bool("sync_counter_echo", d.sync_counter_echo),
     )
     section.finish()
     if timing.heartbeat_consumer_timeout_ms <= timing.master_heartbeat_ms:

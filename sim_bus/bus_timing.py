@@ -162,8 +162,21 @@ class TransmitScheduler:
     def __len__(self) -> int:
         return len(self._pending) + (self._in_flight is not None)
 
-    def queue(self, ready_s: float, can_id: int, data: bytes | bytearray) -> None:
-        """Queue a frame that is ready for transmission at ``ready_s``."""
+    def queue(
+        self, ready_s: float, can_id: int, data: bytes | bytearray, supersede: bool = False
+    ) -> None:
+        """Queue a frame that is ready for transmission at ``ready_s``.
+
+        ``supersede``: a frame of the same CAN id still waiting (not yet on the wire) is
+        replaced by this one, as a CANopen PDO's transmit buffer holds only the newest
+        sample (used for TPDOs; SDO, EMCY and heartbeat frames all go out).
+        """
+        if supersede:
+            for p in self._pending:
+                if p.can_id == can_id:
+                    p.data = data
+                    p.ready_s = ready_s
+                    return
         self._seq += 1
         self._pending.append(_Pending(ready_s, can_id, data, self._seq))
 

@@ -108,6 +108,8 @@ K_QUICK_STOP_OPTION: Final = _k(o.OD_QUICK_STOP_OPTION)
 K_HB_PRODUCER: Final = _k(o.OD_PRODUCER_HEARTBEAT_TIME)
 K_HB_CONSUMER: Final = _k(o.OD_CONSUMER_HEARTBEAT_TIME, 1)
 K_RPDO_TIMEOUT: Final = _k(o.OD_RPDO_TIMEOUT)
+K_SYNC_ECHO: Final = _k(o.OD_SYNC_COUNTER_ECHO)
+K_SYNC_OVERFLOW: Final = _k(o.OD_SYNC_COUNTER_OVERFLOW)
 K_CYCLE_PERIOD: Final = _k(o.OD_COMM_CYCLE_PERIOD)
 K_SYNC_COB: Final = _k(o.OD_COB_ID_SYNC)
 K_EMCY_COB: Final = _k(o.OD_COB_ID_EMCY)
@@ -403,8 +405,12 @@ class EmulatedDrive:
             self.consumer_lost = False
             self._communication_recovered()
 
-    def on_sync(self, now_s: float, plant: ArmPlant) -> None:
-        """SYNC: latch the RPDO, sample the encoder, check limits, send TPDO1."""
+    def on_sync(self, now_s: float, plant: ArmPlant, counter: int = 0) -> None:
+        """SYNC: latch the RPDO, sample the encoder, check limits, send TPDO1.
+
+        ``counter``: the SYNC's counter byte (0: none). With 0x2011 = 1 and 0x1019 set, its
+        two low bits go into statusword bits 14-15 of the TPDO1 that answers this SYNC.
+        """
         self.now_s = now_s
         if self.nmt is not o.NmtState.OPERATIONAL:
             self.sample(plant)
@@ -418,6 +424,10 @@ class EmulatedDrive:
         if layout is None:
             return
         values = self.values
+        if values[K_SYNC_ECHO] and values[K_SYNC_OVERFLOW]:
+            word = values[K_SW]
+            assert isinstance(word, int)
+            values[K_SW] = (word & 0x3FFF) | ((counter & 3) << o.SW_SYNC_ECHO_SHIFT)
         payload = layout.struct.pack(*layout.get(values))
         if self.tpdo_every > 0:
             self._tpdo_sync_count += 1

@@ -22,7 +22,10 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
   counted in ``stats.syncs_unanswered``); the RPDOs in between are still handled in
   order, so the drive latches the last command before the SYNC it answers. Answering the
   whole backlog would send a burst of TPDOs that all carry the same, late sample, each
-  taken by the master as the answer to one of its later SYNCs.
+  taken by the master as the answer to one of its later SYNCs. For the same reason a
+  TPDO still waiting for the bus is replaced by the drive's next one (a PDO transmit
+  buffer holds the newest sample), so a sample queued before a stall is not sent after
+  it as if it were new.
 
 ``start()`` / ``stop()`` run the emulator on its own thread; :meth:`ArmEmulator.process`
 handles one frame synchronously (for tests that want no thread). :func:`run_emulator_process`
@@ -134,6 +137,7 @@ class ArmEmulator:
         self._delayed: list[tuple[float, int, bytes | bytearray, bool]] = []
         self._routes: dict[int, Handler] = {}
         self._sync_cobs: frozenset[int] = frozenset({o.COB_SYNC})
+        self._tpdo_cobs: frozenset[int] = frozenset()
         self._routes_dirty = True
         self._node_faults_seen = False
         self._lock_base_s = 0.0
@@ -334,7 +338,7 @@ class ArmEmulator:
         if self._routes_dirty:
             self._rebuild_routes()
         if cob in self._sync_cobs:
-            self._on_sync(cob, now)
+            self._on_sync(cob, now, data[0] if len(data) >= 1 else 0)
             return
         handler = self._routes.get(cob)
         if handler is not None:
@@ -354,7 +358,7 @@ class ArmEmulator:
         if self._routes_dirty:
             self._rebuild_routes()
 
-    def _on_sync(self, cob: int, now: float) -> None:
+    def _on_sync(self, cob: int, now: float, counter: int = 0) -> None:
         if not self.realtime:
             now = self._lock_base_s + self._lock_k * self._lock_period_s
             self.now_s = now
@@ -365,7 +369,7 @@ class ArmEmulator:
         plant = self.plant
         for drive in self.drives:
             if not drive.bus_off and drive.sync_cob == cob:
-                drive.on_sync(now, plant)
+                drive.on_sync(now, plant, counter)
         self._flush(now)
         self.sync_count += 1
         if self.on_sync_truth is not None:
@@ -431,6 +435,7 @@ class ArmEmulator:
                 routes[drive.rpdo_cob] = self._rpdo_handler(drive)
         self._routes = routes
         self._sync_cobs = frozenset(d.sync_cob for d in self.drives) or frozenset({o.COB_SYNC})
+        self._tpdo_cobs = frozenset(d.tpdo_cob for d in self.drives)
         self._routes_dirty = False
 
     def _sdo_handler(self, drive: EmulatedDrive) -> Handler:
@@ -488,7 +493,11 @@ class ArmEmulator:
 
     def _transmit(self, cob: int, data: bytes | bytearray, now: float) -> None:
         if self.realtime:
-            self.scheduler.queue(now + self.config.processing_delay_s, cob, data)
+            if self._routes_dirty:
+                self._rebuild_routes()
+            self.scheduler.queue(
+                now + self.config.processing_delay_s, cob, data, cob in self._tpdo_cobs
+            )
             return
         self.stats.record(self.timing.frame_time_s(cob, data), True)
         self._send_frame(cob, data)

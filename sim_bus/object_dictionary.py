@@ -301,6 +301,16 @@ def drive_objects(profile: DriveProfile = DriveProfile()) -> tuple[OdObject, ...
         ),
         _single(_var(o.OD_COB_ID_SYNC, "COB-ID SYNC", u32, rw, o.COB_SYNC)),
         _single(_var(o.OD_COMM_CYCLE_PERIOD, "Communication cycle period", u32, rw, 0)),
+        _single(
+            _var(
+                o.OD_SYNC_COUNTER_OVERFLOW,
+                "Synchronous counter overflow value",
+                u8,
+                rw,
+                0,
+                high=240,
+            )
+        ),
         _single(_var(0x1008, "Manufacturer device name", vs, const, profile.device_name)),
         _single(_var(0x1009, "Manufacturer hardware version", vs, const, HW_VERSION)),
         _single(_var(0x100A, "Manufacturer software version", vs, const, SW_VERSION)),
@@ -334,6 +344,7 @@ def drive_objects(profile: DriveProfile = DriveProfile()) -> tuple[OdObject, ...
         _pdo_comm(o.OD_TPDO1_COMM, "TPDO1 communication parameter", o.COB_TPDO1_BASE),
         _pdo_mapping(o.OD_TPDO1_MAPPING, "TPDO1 mapping parameter", DEFAULT_TPDO1_MAPPING),
         _single(_var(o.OD_RPDO_TIMEOUT, "RPDO timeout", u16, rw, 0)),
+        _single(_var(o.OD_SYNC_COUNTER_ECHO, "SYNC counter echo", u8, rw, 0, low=0, high=1)),
         _single(
             _var(
                 o.OD_ABORT_CONNECTION_OPTION,
@@ -590,11 +601,13 @@ Dummy0006=0
 Dummy0007=0
 
 [Comments]
-Lines=4
+Lines=6
 Line1=0x2010 RPDO timeout (u16, ms, 0 = off, manufacturer specific): if no RPDO arrives
 Line2=for this long while operation is enabled, the drive applies 0x6007 and sends EMCY 0x8250.
-Line3=Per-drive defaults (rated torque, limits, serial) are those of the generic profile.
-Line4=each emulated node takes its own from the site configuration.
+Line3=0x2011 SYNC counter echo (u8, 1 = on, manufacturer specific): statusword bits 14-15 of
+Line4=TPDO1 carry the two low bits of the counter of the SYNC it answers (needs 0x1019).
+Line5=Per-drive defaults (rated torque, limits, serial) are those of the generic profile.
+Line6=each emulated node takes its own from the site configuration.
 """
 
 

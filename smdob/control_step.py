@@ -98,13 +98,16 @@ class ControlStep:
         dt_s: float,
         fresh1: bool = True,
         fresh2: bool = True,
+        lag1_s: float = 0.0,
+        lag2_s: float = 0.0,
     ) -> None:
         """One tick at time ``t_s`` with positions (rad) ``dt_s`` after the last.
 
         ``fresh1`` / ``fresh2`` False: that joint's position was not measured at this tick
         (the caller passes its extrapolation); the velocity filter holds that joint's
-        estimate instead of differencing the extrapolation (see
-        :mod:`smdob.velocity_filter`). Tick-safe.
+        estimate instead of differencing the extrapolation. ``lag1_s`` / ``lag2_s``: the
+        measurement was taken that long ago and extrapolated since (see
+        :meth:`smdob.velocity_filter.VelocityFilter.update`). Tick-safe.
         """
         h1 = self._u_hist1
         h2 = self._u_hist2
@@ -115,7 +118,7 @@ class ControlStep:
         self.u_applied1 = ua1
         self.u_applied2 = ua2
         flt = self.filter
-        flt.update(q1, q2, dt_s, fresh1, fresh2)
+        flt.update(q1, q2, dt_s, fresh1, fresh2, lag1_s, lag2_s)
         v1 = flt.v1
         v2 = flt.v2
         traj = self.trajectory

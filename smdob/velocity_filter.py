@@ -14,7 +14,8 @@ estimate is held; the next measured sample is differenced against the last measu
 over the whole time between them, Δt_eff = age + Δt, with a = 1 − e^{−ωc Δt_eff} (the same
 exact discretisation over the longer interval). A position extrapolated by the caller
 across the gap never enters the difference, so an extrapolation error cannot become a
-velocity spike when measurements resume.
+velocity spike when measurements resume. A sample that arrived late (taken at an earlier
+SYNC) is differenced at its own sampling instant in the same way.
 """
 
 from __future__ import annotations
@@ -70,28 +71,42 @@ class VelocityFilter:
         dt_s: float,
         fresh1: bool = True,
         fresh2: bool = True,
+        lag1_s: float = 0.0,
+        lag2_s: float = 0.0,
     ) -> None:
         """Take the positions of a tick ``dt_s`` seconds after the last; updates ``v1, v2``.
 
         ``fresh1`` / ``fresh2`` False: that joint has no new measurement at this tick; its
-        position argument is ignored and its estimate held (module docstring). Tick-safe.
+        position argument is ignored and its estimate held (module docstring).
+        ``lag1_s`` / ``lag2_s`` > 0: the joint's measurement was taken that long before
+        this tick (a sample that arrived late) and the position passed is it extrapolated
+        over the lag with the current estimate, as the caller hands it to the controller;
+        the filter takes the extrapolation off again and differences the measurement over
+        the time between the two sampling instants. A sample no newer than the last one
+        (an interval ≤ 0) is treated as missing. Tick-safe.
         """
         if fresh1:
-            dt1 = dt_s + self._age1_s
-            self._age1_s = 0.0
-            a = self._gain(dt1)
-            v1 = self.v1
-            self.v1 = v1 + a * ((q1 - self._q1) / dt1 - v1)
-            self._q1 = q1
+            interval = dt_s + self._age1_s - lag1_s
+            if interval > 0.0:
+                v1 = self.v1
+                q_meas = q1 - v1 * lag1_s
+                self.v1 = v1 + self._gain(interval) * ((q_meas - self._q1) / interval - v1)
+                self._q1 = q_meas
+                self._age1_s = lag1_s
+            else:
+                self._age1_s += dt_s
         else:
             self._age1_s += dt_s
         if fresh2:
-            dt2 = dt_s + self._age2_s
-            self._age2_s = 0.0
-            a = self._gain(dt2)
-            v2 = self.v2
-            self.v2 = v2 + a * ((q2 - self._q2) / dt2 - v2)
-            self._q2 = q2
+            interval = dt_s + self._age2_s - lag2_s
+            if interval > 0.0:
+                v2 = self.v2
+                q_meas = q2 - v2 * lag2_s
+                self.v2 = v2 + self._gain(interval) * ((q_meas - self._q2) / interval - v2)
+                self._q2 = q_meas
+                self._age2_s = lag2_s
+            else:
+                self._age2_s += dt_s
         else:
             self._age2_s += dt_s
 

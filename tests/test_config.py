@@ -335,7 +335,8 @@ def test_site_bus_budget() -> None:
     data["tick"]["rate_hz"] = 1200
     exc = parse_site_error(data)
     assert isinstance(exc, BusBudgetError)
-    assert_located(exc, "site.yaml", "tick.rate_hz", "1200", "at most 1045 Hz")
+    # 775 µs worst case per tick (765 µs + the SYNC's counter byte, sync_counter_echo)
+    assert_located(exc, "site.yaml", "tick.rate_hz", "1200", "at most 1032 Hz")
 
 
 def test_site_socket_mode_must_be_quoted_octal() -> None:

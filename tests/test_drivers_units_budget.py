@@ -90,6 +90,10 @@ def test_budget_numbers_of_the_table_and_of_our_arm() -> None:
     assert ours.worst_s == pytest.approx(765e-6)
     assert ours.nominal_s <= ours.exact_s <= ours.worst_s
     assert ours.worst_load == pytest.approx(0.765)
+    # with the SYNC counter byte (sync_counter_echo): 8 more bits nominal, 10 worst
+    counted = tick_budget(DEFAULT_DRIVES, 1000.0, BUS, sync_counter=True)
+    assert counted.nominal_s == pytest.approx(641e-6)
+    assert counted.worst_s == pytest.approx(775e-6)
 
 
 def test_bus_budget_refuses_1khz_with_the_numbers() -> None:

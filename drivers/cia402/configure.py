@@ -151,6 +151,9 @@ def configure_drive(
     sdo.write(node, od.OD_ABORT_CONNECTION_OPTION, 0, timing.abort_connection_option, "i16")
     if timing.rpdo_timeout_ms is not None:
         sdo.write(node, od.OD_RPDO_TIMEOUT, 0, timing.rpdo_timeout_ms, "u16")
+    if timing.sync_counter_echo:
+        sdo.write(node, od.OD_SYNC_COUNTER_OVERFLOW, 0, od.SYNC_COUNTER_OVERFLOW, "u8")
+        sdo.write(node, od.OD_SYNC_COUNTER_ECHO, 0, 1, "u8")
 
     return check_drive_limits(sdo, drive, site_file, key)
 

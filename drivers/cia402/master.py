@@ -7,6 +7,11 @@ Per tick (all tick-safe, no gc-tracked allocation on the normal path):
   ``master_heartbeat_ms`` counted in ticks, and checks every drive's heartbeat age (in ticks).
 * :meth:`Cia402Master.collect_feedback` receives until each drive's TPDO1 of this SYNC
   arrived or the deadline passes; frames are routed by COB-id through one dict lookup.
+  A TPDO that missed its tick's deadline is drained by the next ``begin_tick`` before that
+  tick's SYNC goes out, so it is known to be the previous SYNC's sample: it is flagged in
+  ``feedback_late`` for the tick loop, which uses it with its true sample time. A second
+  TPDO of the same joint in one drain is an older SYNC's answer: its statusword counts,
+  its position is not taken.
 * :meth:`Cia402Master.send_commands` packs each RPDO1 in place (``struct.pack_into`` on the
   message's own bytearray) from the staged command lists, converted and clamped by
   :class:`~drivers.units.JointScale`, and sends the pre-built messages.
@@ -131,7 +136,16 @@ class Cia402Master(DriveProtocol):
         t = self.timing
 
         # ----- pre-built frames and per-drive constants -----
-        self._sync_msg = can.Message(arbitration_id=od.COB_SYNC, data=b"", is_extended_id=False)
+        self._echo = t.sync_counter_echo
+        self._sync_msg = can.Message(
+            arbitration_id=od.COB_SYNC,
+            data=bytearray(1) if self._echo else b"",
+            is_extended_id=False,
+        )
+        self._sync_counter = 0
+        """Counter byte of the last SYNC sent (1..SYNC_COUNTER_OVERFLOW; with the echo)."""
+        self._echo_now = 0
+        """Two low bits of the last SYNC's counter: what a TPDO answering it echoes."""
         self._hb_msg = can.Message(
             arbitration_id=od.cob_heartbeat(t.master_node_id),
             data=bytearray([int(NmtState.OPERATIONAL)]),
@@ -184,13 +198,19 @@ class Cia402Master(DriveProtocol):
         self.ticks_incomplete = 0
         """Ticks whose collect_feedback returned False."""
         self.late_frames = 0
-        """TPDOs that arrived after their tick's collect_feedback gave up."""
+        """TPDOs that were not the current SYNC's answer in time: arrived after their tick's
+        collect_feedback gave up, repeats, and stale ones."""
+        self.stale_frames = 0
+        """TPDOs whose SYNC echo names an older SYNC than the last two (sync_counter_echo):
+        their statusword is taken, their sample is not."""
         self.unexpected_frames = 0
         self.bad_frames = 0
         self.frames_dropped = 0
         self.events_lost = 0
         self._enobufs_run = 0
 
+        self._draining = False
+        """True while begin_tick drains the frames that arrived since the last tick."""
         self._events: list[DriveEvent] = []
         self._events_lock = threading.Lock()
         self._cyclic = False
@@ -203,14 +223,21 @@ class Cia402Master(DriveProtocol):
         self._begin_tick(True)
 
     def _begin_tick(self, heartbeat_in_ticks: bool) -> None:
-        self._drain()
+        late = self.feedback_late
+        for i in range(self.n_joints):
+            late[i] = False
+        self._draining = True
+        try:
+            self._drain()
+        finally:
+            self._draining = False
         received = self.feedback_received
         for i in range(self.n_joints):
             received[i] = False
         self._feedback_count = 0
         self._tick += 1
         self.tick_start_s = self._clock()
-        self._send(self._sync_msg)
+        self._send_sync()
         self._master_hb_countdown -= 1
         if heartbeat_in_ticks and self._master_hb_countdown <= 0:
             self._master_hb_countdown = self._master_hb_ticks
@@ -236,7 +263,8 @@ class Cia402Master(DriveProtocol):
                     self.ticks_incomplete += 1
                     return False
                 continue
-            self._dispatch(msg)
+            if self._dispatch(msg):
+                self.late_frames += 1
         return True
 
     def send_commands(self) -> None:
@@ -279,7 +307,7 @@ class Cia402Master(DriveProtocol):
             self.command_velocity_rad_s[i] = 0.0
         if self._cyclic:
             self.send_commands()
-            self._send(self._sync_msg)
+            self._send_sync()
 
     def service_idle(self, now_s: float) -> None:
         """Between jobs: one cyclic exchange per cycle period when due, heartbeats by wall time.
@@ -323,9 +351,9 @@ class Cia402Master(DriveProtocol):
         """Bus time of one tick's frames (SYNC, RPDOs as currently packed, TPDOs)."""
         if worst_case:
             return budget.tick_budget(
-                self.drives, 1.0, BusConfig("-", "-", self._bitrate())
+                self.drives, 1.0, BusConfig("-", "-", self._bitrate()), self._echo
             ).worst_s
-        frames: list[tuple[int, bytes]] = [(od.COB_SYNC, b"")]
+        frames: list[tuple[int, bytes]] = [(od.COB_SYNC, bytes(self._sync_msg.data))]
         frames += [(m.arbitration_id, bytes(m.data)) for m in self._rpdo_msgs]
         frames += [(od.cob_tpdo1(d.node_id), bytes(TPDO1_STRUCT.size)) for d in self.drives]
         return tick_bus_time_s(frames, self._bitrate(), worst_case=False)
@@ -375,6 +403,22 @@ class Cia402Master(DriveProtocol):
         if tap is not None:
             tap(msg.arbitration_id, msg.data, FRAME_TX)
 
+    @property
+    def sync_counter(self) -> int:
+        """Counter byte of the last SYNC sent (0: none yet, or sync_counter_echo off)."""
+        return self._sync_counter
+
+    def _send_sync(self) -> None:
+        """Send SYNC; with the echo, its counter byte first advanced (in place). Tick-safe."""
+        if self._echo:
+            c = self._sync_counter + 1
+            if c > od.SYNC_COUNTER_OVERFLOW:
+                c = 1
+            self._sync_counter = c
+            self._echo_now = c & 3
+            self._sync_msg.data[0] = c
+        self._send(self._sync_msg)
+
     def _drain(self) -> None:
         """Process every frame already received, without waiting. Tick-safe."""
         while True:
@@ -385,7 +429,8 @@ class Cia402Master(DriveProtocol):
                 self.late_frames += 1
 
     def _dispatch(self, msg: can.Message) -> bool:
-        """Route one frame; returns True if it was a TPDO for a slot already filled."""
+        """Route one frame; returns True if it was a late TPDO (drained before a SYNC, or
+        for a slot already filled)."""
         tap = self.frame_tap
         if tap is not None:
             tap(msg.arbitration_id, msg.data, FRAME_RX)
@@ -400,31 +445,79 @@ class Cia402Master(DriveProtocol):
             if len(data) != 8:
                 self.bad_frames += 1
                 return False
-            statusword, raw_position, torque = TPDO1_STRUCT.unpack_from(data)
-            late = self.feedback_received[i]
-            if not late:
-                self.feedback_received[i] = True
-                self._feedback_count += 1
-            self.statuswords[i] = statusword
-            state = STATE_BY_STATUS_BITS[statusword & 0x7F]
-            if state is not self.cia402_states[i]:
-                self._state_changed(i, state, statusword)
-            if self._have_position[i]:
-                self.position_counts[i] += unwrap_int32(raw_position, self._last_raw_position[i])
-            else:
-                self.position_counts[i] = raw_position
-                self._have_position[i] = True
-            self._last_raw_position[i] = raw_position
-            scale = self._scales[i]
-            self.positions_rad[i] = scale.position_rad(self.position_counts[i])
-            self.torque_actual_nm[i] = scale.torque_nm(torque)
-            return late
+            return self._on_tpdo(i, data)
         if kind == _KIND_HEARTBEAT:
             if len(data) >= 1:
                 self._on_heartbeat(i, data[0] & 0x7F)
             return False
         self._on_emcy(i, bytes(data))
         return False
+
+    def _on_tpdo(self, i: int, data: bytes | bytearray) -> bool:
+        """Take one TPDO1 of joint ``i``; returns True if it was late (see _dispatch)."""
+        statusword, raw_position, torque = TPDO1_STRUCT.unpack_from(data)
+        late = self.feedback_received[i]
+        self.statuswords[i] = statusword
+        state = STATE_BY_STATUS_BITS[statusword & 0x7F]
+        if state is not self.cia402_states[i]:
+            self._state_changed(i, state, statusword)
+        draining = self._draining
+        if self._echo:
+            take = self._classify_by_echo(i, statusword, late, draining)
+        else:
+            take = self._classify_by_arrival(i, late, draining)
+        if not take:
+            return True
+        if self._have_position[i]:
+            self.position_counts[i] += unwrap_int32(raw_position, self._last_raw_position[i])
+        else:
+            self.position_counts[i] = raw_position
+            self._have_position[i] = True
+        self._last_raw_position[i] = raw_position
+        scale = self._scales[i]
+        self.positions_rad[i] = scale.position_rad(self.position_counts[i])
+        self.torque_actual_nm[i] = scale.torque_nm(torque)
+        return late or draining or not self.feedback_received[i]
+
+    def _classify_by_echo(self, i: int, statusword: int, late: bool, draining: bool) -> bool:
+        """With the SYNC echo: whether to take the sample, and which flags it sets. Tick-safe.
+
+        The echo in statusword bits 14-15 names the SYNC the sample answers. The last
+        SYNC's: this tick's feedback (or, while draining before the next SYNC, the last
+        tick's, late). The one before: a late sample, until this tick's own arrives.
+        Anything older is stale: its statusword counts, its sample does not.
+        """
+        tag = (statusword >> od.SW_SYNC_ECHO_SHIFT) & 3
+        now = self._echo_now
+        if tag == now:
+            if late:
+                return False  # a repeat of a sample already taken
+            self.feedback_received[i] = True
+            if draining:
+                self.feedback_late[i] = True  # the last SYNC's, after its deadline
+            else:
+                self._feedback_count += 1
+            return True
+        if tag == ((now - 1) & 3) and not draining and not late and not self.feedback_late[i]:
+            self.feedback_late[i] = True
+            return True
+        self.stale_frames += 1
+        return False
+
+    def _classify_by_arrival(self, i: int, late: bool, draining: bool) -> bool:
+        """Without the echo, by arrival: whether to take the sample. Tick-safe.
+
+        A TPDO drained before a SYNC answers the last SYNC (late); a second one of the same
+        joint in that drain is an older SYNC's answer or a repeat and is not taken. One
+        that arrives after this tick's SYNC is taken as this tick's.
+        """
+        if not late:
+            self.feedback_received[i] = True
+            self._feedback_count += 1
+            if draining:
+                self.feedback_late[i] = True
+            return True
+        return not draining
 
     def _on_heartbeat(self, i: int, state: int) -> None:
         self._hb_last_tick[i] = self._tick

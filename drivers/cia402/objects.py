@@ -88,8 +88,20 @@ OD_RPDO1_COMM: Final = 0x1400
 OD_RPDO1_MAPPING: Final = 0x1600
 OD_TPDO1_COMM: Final = 0x1800
 OD_TPDO1_MAPPING: Final = 0x1A00
+OD_SYNC_COUNTER_OVERFLOW: Final = 0x1019
+"""Synchronous counter overflow value, u8: 0 = SYNC without counter, 2..240 = the SYNC
+carries a counter byte running 1..value (CiA 301)."""
 OD_RPDO_TIMEOUT: Final = 0x2010
 """Manufacturer-specific (the emulated drive's EDS): RPDO timeout, u16 in ms, 0 = off."""
+OD_SYNC_COUNTER_ECHO: Final = 0x2011
+"""Manufacturer-specific (the emulated drive's EDS): u8, 1 = the drive copies the two low
+bits of the counter of the SYNC a TPDO1 answers into statusword bits 14-15 (which CiA 402
+leaves to the manufacturer)."""
+SYNC_COUNTER_OVERFLOW: Final = 240
+"""The counter overflow the master writes to 0x1019 (a multiple of 4, so the two-bit
+echo runs on without a jump across the wrap)."""
+SW_SYNC_ECHO_SHIFT: Final = 14
+"""Statusword bits 14-15: the SYNC counter echo (with 0x2011 = 1)."""
 OD_ABORT_CONNECTION_OPTION: Final = 0x6007
 OD_ERROR_CODE: Final = 0x603F
 OD_CONTROLWORD: Final = 0x6040
