@@ -64,6 +64,8 @@ class BusStatistics:
     frames_dropped: int = 0
     syncs_unanswered: int = 0
     """SYNCs found in a backlog behind a newer SYNC and not answered (real-time mode)."""
+    tpdos_lost_to_stalls: int = 0
+    """TPDOs not delivered because the emulator got to them over a period late (real time)."""
     bits_time_s: float = 0.0
     tick_busy_s: float = 0.0
     last_tick_busy_s: float = 0.0
@@ -122,6 +124,7 @@ class BusStatistics:
             "frames_tx": float(self.frames_tx),
             "frames_dropped": float(self.frames_dropped),
             "syncs_unanswered": float(self.syncs_unanswered),
+            "tpdos_lost_to_stalls": float(self.tpdos_lost_to_stalls),
             "ticks": float(self.ticks),
             "load": self.load,
             "max_tick_load": self.max_tick_load,
@@ -131,13 +134,16 @@ class BusStatistics:
 
 
 class _Pending:
-    __slots__ = ("can_id", "data", "ready_s", "seq")
+    __slots__ = ("can_id", "data", "ready_s", "seq", "tag")
 
-    def __init__(self, ready_s: float, can_id: int, data: bytes | bytearray, seq: int) -> None:
+    def __init__(
+        self, ready_s: float, can_id: int, data: bytes | bytearray, seq: int, tag: int
+    ) -> None:
         self.ready_s = ready_s
         self.can_id = can_id
         self.data = data
         self.seq = seq
+        self.tag = tag
 
 
 class TransmitScheduler:
@@ -163,22 +169,29 @@ class TransmitScheduler:
         return len(self._pending) + (self._in_flight is not None)
 
     def queue(
-        self, ready_s: float, can_id: int, data: bytes | bytearray, supersede: bool = False
+        self,
+        ready_s: float,
+        can_id: int,
+        data: bytes | bytearray,
+        supersede: bool = False,
+        tag: int = 0,
     ) -> None:
         """Queue a frame that is ready for transmission at ``ready_s``.
 
         ``supersede``: a frame of the same CAN id still waiting (not yet on the wire) is
         replaced by this one, as a CANopen PDO's transmit buffer holds only the newest
-        sample (used for TPDOs; SDO, EMCY and heartbeat frames all go out).
+        sample (used for TPDOs; SDO, EMCY and heartbeat frames all go out). ``tag`` is
+        handed back by :meth:`due` (the emulator's SYNC count when the frame was queued).
         """
         if supersede:
             for p in self._pending:
                 if p.can_id == can_id:
                     p.data = data
                     p.ready_s = ready_s
+                    p.tag = tag
                     return
         self._seq += 1
-        self._pending.append(_Pending(ready_s, can_id, data, self._seq))
+        self._pending.append(_Pending(ready_s, can_id, data, self._seq, tag))
 
     def bus_seen_busy_until(self, t_s: float) -> None:
         """A frame of another node ended at ``t_s``: the bus was busy until then."""
@@ -210,12 +223,13 @@ class TransmitScheduler:
             return None
         return max(self.bus_free_s, min(p.ready_s for p in self._pending))
 
-    def due(self, now_s: float) -> tuple[int, bytes | bytearray, float] | None:
-        """The next frame whose transmission has ended by ``now_s`` (id, data, end time)."""
+    def due(self, now_s: float) -> tuple[int, bytes | bytearray, float, int] | None:
+        """The next frame whose transmission has ended by ``now_s`` (id, data, end time,
+        the tag it was queued with)."""
         self._arbitrate(now_s)
         if self._in_flight is None or self._in_flight[0] > now_s:
             return None
         end, frame = self._in_flight
         self._in_flight = None
         self.bus_free_s = end
-        return frame.can_id, frame.data, end
+        return frame.can_id, frame.data, end, frame.tag

@@ -24,8 +24,9 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
   whole backlog would send a burst of TPDOs that all carry the same, late sample, each
   taken by the master as the answer to one of its later SYNCs. For the same reason a
   TPDO still waiting for the bus is replaced by the drive's next one (a PDO transmit
-  buffer holds the newest sample), so a sample queued before a stall is not sent after
-  it as if it were new.
+  buffer holds the newest sample), and a TPDO that the emulator only gets to hand on
+  after two later SYNCs have arrived is dropped (``stats.tpdos_lost_to_stalls``), so a
+  sample taken before a stall is never sent after it as if it were new.
 
 ``start()`` / ``stop()`` run the emulator on its own thread; :meth:`ArmEmulator.process`
 handles one frame synchronously (for tests that want no thread). :func:`run_emulator_process`
@@ -68,6 +69,8 @@ from smdob.errors import ConfigError, SmdobError
 LOCKSTEP_RECV_TIMEOUT_S: Final = 0.05
 """How long the lockstep thread blocks in ``recv`` before checking for stop."""
 REALTIME_MAX_WAIT_S: Final = 0.01
+STALE_AFTER_SYNCS: Final = 2
+"""Real time: a TPDO not handed on before this many later SYNCs arrived is dropped."""
 
 
 LINK_DOWN_RETRY_S = 0.01
@@ -130,6 +133,8 @@ class ArmEmulator:
         self.realtime = cfg.timing is TimingMode.REALTIME
         self.now_s = 0.0
         self.sync_count = 0
+        self.syncs_seen = 0
+        """SYNC frames received, answered or not (a backlog's older ones are not)."""
         self.applied_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.on_sync_truth: Callable[[TruthSample], None] | None = None
         self.errors: list[BaseException] = []
@@ -242,7 +247,7 @@ class ArmEmulator:
                         continue
                 with self.lock:
                     now = clock() - self._t0
-                    self._transmit_due(now)
+                    self.deliver_due(now)
                     if now >= next_poll:
                         self._advance_to(now)
                         self._poll(now)
@@ -307,6 +312,7 @@ class ArmEmulator:
                 with self.lock:  # it still took its time on the wire
                     self.stats.record(self.timing.frame_time_s(cob, frame.data), False)
                     self.stats.syncs_unanswered += 1
+                    self.syncs_seen += 1
                 continue
             self.process(frame)
 
@@ -338,6 +344,7 @@ class ArmEmulator:
         if self._routes_dirty:
             self._rebuild_routes()
         if cob in self._sync_cobs:
+            self.syncs_seen += 1
             self._on_sync(cob, now, data[0] if len(data) >= 1 else 0)
             return
         handler = self._routes.get(cob)
@@ -496,20 +503,34 @@ class ArmEmulator:
             if self._routes_dirty:
                 self._rebuild_routes()
             self.scheduler.queue(
-                now + self.config.processing_delay_s, cob, data, cob in self._tpdo_cobs
+                now + self.config.processing_delay_s,
+                cob,
+                data,
+                cob in self._tpdo_cobs,
+                self.syncs_seen,
             )
             return
         self.stats.record(self.timing.frame_time_s(cob, data), True)
         self._send_frame(cob, data)
 
-    def _transmit_due(self, now: float) -> None:
+    def deliver_due(self, now: float) -> None:
+        """Real time: hand python-can the frames whose wire time has ended by ``now``
+        (emulator clock). The emulator's thread calls it; public for thread-less tests."""
         scheduler = self.scheduler
+        tpdo_cobs = self._tpdo_cobs
         while True:
             frame = scheduler.due(now)
             if frame is None:
                 return
-            cob, data, _end = frame
+            cob, data, _end, syncs_then = frame
             self.stats.record(self.timing.frame_time_s(cob, data), True)
+            if cob in tpdo_cobs and self.syncs_seen - syncs_then >= STALE_AFTER_SYNCS:
+                # Two SYNCs came after the one this answers before it could be handed on
+                # (the process was not running): a real drive would have delivered it
+                # long before, and the master could mistake so old a sample for a new
+                # one. It is lost instead.
+                self.stats.tpdos_lost_to_stalls += 1
+                continue
             self._send_frame(cob, data)
 
     # ------------------------------------------------------------------ truth

@@ -235,14 +235,20 @@ def make_site(
     return site
 
 
-def step_job(site: SiteConfig, duration_s: float = 0.4, name: str = "fault_step") -> JobConfig:
+def step_job(
+    site: SiteConfig,
+    duration_s: float = 0.4,
+    name: str = "fault_step",
+    amplitude_rad: float = 1.0,
+) -> JobConfig:
     """A step of both joints from the hanging posture with the nominal controller (large,
     clearly non-zero torques from the first run tick)."""
+    a = repr(amplitude_rad)
     return parse_job(
         {
             "name": name,
             "duration_s": duration_s,
-            "trajectory": {"kind": "step", "q0": ["-pi/2", 0], "q_target": ["-pi/2 + 1", 1]},
+            "trajectory": {"kind": "step", "q0": ["-pi/2", 0], "q_target": [f"-pi/2 + {a}", a]},
             "controller": {"k0": [10, 10], "k1": [0.02, 0.06]},
             "observer": {"kind": "none"},
         },

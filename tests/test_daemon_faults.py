@@ -369,6 +369,17 @@ machine."""
 
 
 STALL_BUDGET_PER_S = 50
+STALL_AT_S = 0.1
+"""Job time of the tick whose update phase the stall hook holds up."""
+
+
+def _stalled_tick(t_s: np.ndarray) -> int:
+    """Index of the recorded tick the stall hook held up: the first at or after STALL_AT_S.
+
+    Not the largest gap of tick indices: on a loaded machine the process can be held up
+    for longer by itself, elsewhere in the job (seen: 95 ms between a wake-up and its SYNC).
+    """
+    return int(np.argmax(t_s >= STALL_AT_S))
 
 
 def _stalled_run(bus_kind: str, tmp_path: Path, stall_periods: int) -> tuple[FaultRun, int]:
@@ -389,14 +400,17 @@ def _stalled_run(bus_kind: str, tmp_path: Path, stall_periods: int) -> tuple[Fau
     )
     period = site.tick.period_s
     spin_up = 0.1
-    at_s = 0.1
-    stall = StallOnce(at_s, stall_periods * period + 0.3 * period)
+    stall = StallOnce(STALL_AT_S, stall_periods * period + 0.3 * period)
 
     def wrap(built: BuiltJob, _period_s: float) -> None:
         set_trajectory(built, HookTrajectory(built.trajectory, hook=stall))
 
+    # A 0.2 rad step: non-zero torques from the first tick, but not the 1 rad step's
+    # saturated ones, so that a stall the machine adds by itself during the transient
+    # (seen: 38 ms) does not throw the arm (the lockstep plant does not move while the
+    # master is held up, the master's clock does) into a velocity-limit fault.
     with rig(bus_kind, tmp_path, site) as arm:
-        result = run(arm, step_job(site, 0.4), wrap=wrap, spin_up_s=spin_up)
+        result = run(arm, step_job(site, 0.4, amplitude_rad=0.2), wrap=wrap, spin_up_s=spin_up)
         assert_second_job_completes_rt(arm, spin_up)
     assert stall.done
     return result, stall_periods
@@ -437,13 +451,13 @@ def test_stall_skipped_and_counted(bus: str, tmp_path: Path) -> None:
     assert out.status is JobStatus.COMPLETED, out
     ticks = result.recording.ticks["tick"]
     gaps = np.diff(ticks)
-    jump = int(np.argmax(gaps))
+    t = result.recording.ticks["t_s"]
+    jump = _stalled_tick(t)
     # the stall starts inside tick k, after its deadline: tick k + 1 wakes about
     # `periods` periods late, so at least periods - 1 periods are skipped
     assert gaps[jump] >= periods
     assert out.missed_deadlines >= periods - 1
     assert out.missed_deadlines == int(np.sum(gaps - 1))  # every skipped period counted
-    t = result.recording.ticks["t_s"]
     # The true elapsed time, not one period: tick k's own wake-up lateness (up to a period
     # on a loaded machine) shortens the measured interval, hence periods - 1.
     assert t[jump + 1] - t[jump] >= (periods - 1) / RT_RATE_HZ

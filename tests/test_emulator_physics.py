@@ -162,3 +162,52 @@ def test_realtime_backlog_of_syncs_is_answered_once() -> None:
         emulator.stop()
         m.close()
         ebus.shutdown()
+
+
+def test_realtime_tpdo_handed_on_after_two_later_syncs_is_dropped() -> None:
+    """Thread-less: the emulator answers a SYNC and its first TPDO is on the wire when two
+    more SYNCs arrive before it gets to hand it on (as after a stall of its process): that
+    one is dropped and counted, not sent as if new; the newest answers all go out. Without
+    later SYNCs, even a late hand-on goes out."""
+    cfg = EmulatorConfig(timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0))
+    channel = "sim_bus-late-tpdo-test"
+    ebus = can.Bus(interface="virtual", channel=channel)
+    watch = can.Bus(interface="virtual", channel=channel)
+    emulator = ArmEmulator(ebus, cfg)
+    tpdos = {0x181, 0x182, 0x183}
+
+    def received() -> list[int]:
+        got = []
+        while (msg := watch.recv(0.05)) is not None:
+            if msg.arbitration_id in tpdos:
+                got.append(msg.arbitration_id)
+        return got
+
+    def sync() -> None:
+        emulator.process(can.Message(arbitration_id=o.COB_SYNC, data=b"", is_extended_id=False))
+
+    try:
+        emulator.boot()
+        for node in (1, 2, 3):  # SDO expedited download: TPDO1 transmission type 1
+            request = [0x2F, 0x00, 0x18, 0x02, 0x01, 0, 0, 0]
+            emulator.process(
+                can.Message(arbitration_id=0x600 + node, data=request, is_extended_id=False)
+            )
+        emulator.process(can.Message(arbitration_id=0x000, data=[1, 0], is_extended_id=False))
+        sync()
+        emulator.deliver_due(emulator.plant.t_s + 0.05)  # 50 ms late, no later SYNC
+        assert sorted(received()) == sorted(tpdos)
+        assert emulator.stats.tpdos_lost_to_stalls == 0
+        time.sleep(0.002)
+        sync()
+        emulator.deliver_due(emulator.plant.t_s + 1e-4)  # 0x181 is now on the wire
+        assert received() == []
+        time.sleep(0.002)
+        sync()
+        sync()  # two later SYNCs: 0x182 and 0x183 superseded, 0x181 in flight
+        emulator.deliver_due(emulator.plant.t_s + 0.05)
+        assert sorted(received()) == sorted(tpdos)  # the newest answers, once each
+        assert emulator.stats.tpdos_lost_to_stalls == 1
+    finally:
+        watch.shutdown()
+        ebus.shutdown()

@@ -54,6 +54,9 @@ def test_every_tpdo_echoes_the_counter_of_its_sync(
     arm: tuple[Cia402Master, EmulatorHandle],
 ) -> None:
     master, _ = arm
+    # (during bring-up the master waits only a few ms per exchange, so on a loaded machine
+    # an answer may come two SYNCs late there and count as stale: count from here)
+    stale_before = master.stale_frames
     seen: list[int] = []
     for _ in range(9):
         assert _tick(master)
@@ -61,7 +64,7 @@ def test_every_tpdo_echoes_the_counter_of_its_sync(
         seen.append(counter)
         assert [_echo(master, j) for j in range(3)] == [counter & 3] * 3
     assert seen == list(range(seen[0], seen[0] + 9))  # one counter step per SYNC
-    assert master.stale_frames == 0
+    assert master.stale_frames == stale_before
     assert not any(master.feedback_late)
 
 
@@ -85,10 +88,11 @@ def test_a_tpdo_two_syncs_old_is_stale_and_not_taken(
         )
     assert not _tick(master, wait_s=0.05)  # tick k: node 2's answer is held back
     assert master.feedback_received == [True, False, True]
+    stale_before = master.stale_frames
     assert _tick(master)  # tick k + 1
-    assert master.stale_frames == 0
+    assert master.stale_frames == stale_before
     assert _tick(master)  # tick k + 2: the held-back TPDO arrives first
-    assert master.stale_frames == 1
+    assert master.stale_frames == stale_before + 1
     assert _echo(master, 1) == master.sync_counter & 3
     assert master.feedback_received == [True, True, True]
     assert not master.feedback_late[1]
@@ -110,10 +114,11 @@ def test_a_tpdo_one_sync_old_is_a_late_sample(
         emulator.faults.add(
             DelayFrames(cob, 0.5 * PERIOD_S, Window(t_next - 0.5 * PERIOD_S, count=1), Direction.TX)
         )
+    stale_before = master.stale_frames
     assert not _tick(master, wait_s=0.05)
     late_before = master.late_frames
     assert _tick(master)
     assert master.feedback_late[1]
     assert master.feedback_received == [True, True, True]
     assert master.late_frames == late_before + 1
-    assert master.stale_frames == 0
+    assert master.stale_frames == stale_before
