@@ -47,8 +47,8 @@ protocol:
   rpdo_timeout_ms: 20
   abort_connection_option: 3
   master_node_id: 127
-  # SYNC with a counter (0x1019 = 240); the drives echo its two low bits in statusword
-  # bits 14-15 (0x2011, the emulated drive's EDS), so a stale TPDO is recognised.
+  # SYNC with a counter (0x1019 = 240); the drives echo its three low bits in statusword
+  # bits 14, 15 and 8 (0x2011, the emulated drive's EDS), so a stale TPDO is recognised.
   # false for drives without such an echo.
   sync_counter_echo: true
 tick:

@@ -101,7 +101,7 @@ class ProtocolTiming:
     ``enobufs_limit`` is the number of consecutive ENOBUFS send failures taken as a dead bus.
 
     ``sync_counter_echo``: the SYNC carries a counter (0x1019 = 240) and every drive echoes
-    its two low bits in statusword bits 14-15 of the TPDO1 that answers it (manufacturer
+    its three low bits in statusword bits 14, 15 and 8 of the TPDO1 that answers it (manufacturer
     object 0x2011 of the emulated drive), so the master knows which SYNC each sample
     belongs to and drops stale ones. Only for drives that have such an echo; without it
     the master assumes a TPDO answers the latest SYNC.

@@ -409,7 +409,7 @@ class EmulatedDrive:
         """SYNC: latch the RPDO, sample the encoder, check limits, send TPDO1.
 
         ``counter``: the SYNC's counter byte (0: none). With 0x2011 = 1 and 0x1019 set, its
-        two low bits go into statusword bits 14-15 of the TPDO1 that answers this SYNC.
+        three low bits go into statusword bits 14, 15 and 8 of the TPDO1 that answers it.
         """
         self.now_s = now_s
         if self.nmt is not o.NmtState.OPERATIONAL:
@@ -427,7 +427,7 @@ class EmulatedDrive:
         if values[K_SYNC_ECHO] and values[K_SYNC_OVERFLOW]:
             word = values[K_SW]
             assert isinstance(word, int)
-            values[K_SW] = (word & 0x3FFF) | ((counter & 3) << o.SW_SYNC_ECHO_SHIFT)
+            values[K_SW] = (word & ~o.SW_SYNC_ECHO_MASK) | o.sync_echo_bits(counter)
         payload = layout.struct.pack(*layout.get(values))
         if self.tpdo_every > 0:
             self._tpdo_sync_count += 1

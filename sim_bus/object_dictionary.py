@@ -604,8 +604,8 @@ Dummy0007=0
 Lines=6
 Line1=0x2010 RPDO timeout (u16, ms, 0 = off, manufacturer specific): if no RPDO arrives
 Line2=for this long while operation is enabled, the drive applies 0x6007 and sends EMCY 0x8250.
-Line3=0x2011 SYNC counter echo (u8, 1 = on, manufacturer specific): statusword bits 14-15 of
-Line4=TPDO1 carry the two low bits of the counter of the SYNC it answers (needs 0x1019).
+Line3=0x2011 SYNC counter echo (u8, 1 = on, manufacturer specific): statusword bits 14, 15, 8
+Line4=of TPDO1 carry the three low bits of the counter of the SYNC it answers (needs 0x1019).
 Line5=Per-drive defaults (rated torque, limits, serial) are those of the generic profile.
 Line6=each emulated node takes its own from the site configuration.
 """

@@ -1,7 +1,7 @@
-"""Which SYNC a TPDO answers: the SYNC counter and its echo in statusword bits 14-15.
+"""Which SYNC a TPDO answers: the SYNC counter and its echo in statusword bits 14, 15, 8.
 
 The real master against the emulated drives (lockstep, virtual bus). With
-``sync_counter_echo`` the master sends SYNC with a counter byte and the drives echo its two
+``sync_counter_echo`` the master sends SYNC with a counter byte and the drives echo its three
 low bits in the statusword of the TPDO1 that answers it; a TPDO held back by the bus (a
 DelayFrames fault on node 2's TPDO1) is then recognised as the previous SYNC's (a late
 sample) or an older one's (stale: not taken), whatever the order in which it arrives.
@@ -47,7 +47,7 @@ def _tick(master: Cia402Master, wait_s: float = 0.2) -> bool:
 
 
 def _echo(master: Cia402Master, joint: int) -> int:
-    return (master.statuswords[joint] >> od.SW_SYNC_ECHO_SHIFT) & 3
+    return od.sync_echo_of(master.statuswords[joint])
 
 
 def test_every_tpdo_echoes_the_counter_of_its_sync(
@@ -62,7 +62,7 @@ def test_every_tpdo_echoes_the_counter_of_its_sync(
         assert _tick(master)
         counter = master.sync_counter  # of the SYNC just sent
         seen.append(counter)
-        assert [_echo(master, j) for j in range(3)] == [counter & 3] * 3
+        assert [_echo(master, j) for j in range(3)] == [counter % od.SYNC_ECHO_MODULO] * 3
     assert seen == list(range(seen[0], seen[0] + 9))  # one counter step per SYNC
     assert master.stale_frames == stale_before
     assert not any(master.feedback_late)
@@ -93,7 +93,7 @@ def test_a_tpdo_two_syncs_old_is_stale_and_not_taken(
     assert master.stale_frames == stale_before
     assert _tick(master)  # tick k + 2: the held-back TPDO arrives first
     assert master.stale_frames == stale_before + 1
-    assert _echo(master, 1) == master.sync_counter & 3
+    assert _echo(master, 1) == master.sync_counter % od.SYNC_ECHO_MODULO
     assert master.feedback_received == [True, True, True]
     assert not master.feedback_late[1]
 
@@ -122,3 +122,12 @@ def test_a_tpdo_one_sync_old_is_a_late_sample(
     assert master.feedback_received == [True, True, True]
     assert master.late_frames == late_before + 1
     assert master.stale_frames == stale_before
+
+
+def test_echo_bits_round_trip_and_leave_the_cia402_bits_alone() -> None:
+    for counter in range(1, od.SYNC_COUNTER_OVERFLOW + 1):
+        bits = od.sync_echo_bits(counter)
+        assert bits & ~od.SW_SYNC_ECHO_MASK == 0
+        assert od.sync_echo_of(bits | 0x1237) == counter % od.SYNC_ECHO_MODULO
+    # the wrap 240 -> 1 keeps the echo's sequence (240 is a multiple of 8)
+    assert od.sync_echo_of(od.sync_echo_bits(1)) == (od.SYNC_COUNTER_OVERFLOW + 1) % 8

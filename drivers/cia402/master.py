@@ -145,7 +145,7 @@ class Cia402Master(DriveProtocol):
         self._sync_counter = 0
         """Counter byte of the last SYNC sent (1..SYNC_COUNTER_OVERFLOW; with the echo)."""
         self._echo_now = 0
-        """Two low bits of the last SYNC's counter: what a TPDO answering it echoes."""
+        """The last SYNC's counter modulo 8: what a TPDO answering it echoes."""
         self._hb_msg = can.Message(
             arbitration_id=od.cob_heartbeat(t.master_node_id),
             data=bytearray([int(NmtState.OPERATIONAL)]),
@@ -415,7 +415,7 @@ class Cia402Master(DriveProtocol):
             if c > od.SYNC_COUNTER_OVERFLOW:
                 c = 1
             self._sync_counter = c
-            self._echo_now = c & 3
+            self._echo_now = c & 7
             self._sync_msg.data[0] = c
         self._send(self._sync_msg)
 
@@ -482,12 +482,13 @@ class Cia402Master(DriveProtocol):
     def _classify_by_echo(self, i: int, statusword: int, late: bool, draining: bool) -> bool:
         """With the SYNC echo: whether to take the sample, and which flags it sets. Tick-safe.
 
-        The echo in statusword bits 14-15 names the SYNC the sample answers. The last
-        SYNC's: this tick's feedback (or, while draining before the next SYNC, the last
-        tick's, late). The one before: a late sample, until this tick's own arrives.
-        Anything older is stale: its statusword counts, its sample does not.
+        The echo in statusword bits 14, 15 and 8 names the SYNC the sample answers (modulo
+        8; see drivers.cia402.objects.sync_echo_of, inlined). The last SYNC's: this tick's
+        feedback (or, while draining before the next SYNC, the last tick's, late). The one
+        before: a late sample, until this tick's own arrives. Anything older is stale: its
+        statusword counts, its sample does not.
         """
-        tag = (statusword >> od.SW_SYNC_ECHO_SHIFT) & 3
+        tag = ((statusword >> 14) & 3) | ((statusword >> 6) & 4)
         now = self._echo_now
         if tag == now:
             if late:
@@ -498,7 +499,7 @@ class Cia402Master(DriveProtocol):
             else:
                 self._feedback_count += 1
             return True
-        if tag == ((now - 1) & 3) and not draining and not late and not self.feedback_late[i]:
+        if tag == ((now - 1) & 7) and not draining and not late and not self.feedback_late[i]:
             self.feedback_late[i] = True
             return True
         self.stale_frames += 1

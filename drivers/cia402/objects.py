@@ -94,14 +94,28 @@ carries a counter byte running 1..value (CiA 301)."""
 OD_RPDO_TIMEOUT: Final = 0x2010
 """Manufacturer-specific (the emulated drive's EDS): RPDO timeout, u16 in ms, 0 = off."""
 OD_SYNC_COUNTER_ECHO: Final = 0x2011
-"""Manufacturer-specific (the emulated drive's EDS): u8, 1 = the drive copies the two low
-bits of the counter of the SYNC a TPDO1 answers into statusword bits 14-15 (which CiA 402
-leaves to the manufacturer)."""
+"""Manufacturer-specific (the emulated drive's EDS): u8, 1 = the drive copies the three low
+bits of the counter of the SYNC a TPDO1 answers into statusword bits 14, 15 and 8 (which
+CiA 402 leaves to the manufacturer)."""
 SYNC_COUNTER_OVERFLOW: Final = 240
-"""The counter overflow the master writes to 0x1019 (a multiple of 4, so the two-bit
+"""The counter overflow the master writes to 0x1019 (a multiple of 8, so the three-bit
 echo runs on without a jump across the wrap)."""
-SW_SYNC_ECHO_SHIFT: Final = 14
-"""Statusword bits 14-15: the SYNC counter echo (with 0x2011 = 1)."""
+SYNC_ECHO_MODULO: Final = 8
+"""The echo tells SYNCs apart modulo 8."""
+SW_SYNC_ECHO_MASK: Final = 0xC100
+"""Statusword bits 15, 14 and 8: the SYNC counter echo (with 0x2011 = 1)."""
+
+
+def sync_echo_bits(counter: int) -> int:
+    """The statusword bits that echo a SYNC counter: bits 0-1 of it in 14-15, bit 2 in 8."""
+    return ((counter & 3) << 14) | (((counter >> 2) & 1) << 8)
+
+
+def sync_echo_of(statusword: int) -> int:
+    """The echoed SYNC counter modulo 8 from a statusword (inverse of sync_echo_bits)."""
+    return ((statusword >> 14) & 3) | ((statusword >> 6) & 4)
+
+
 OD_ABORT_CONNECTION_OPTION: Final = 0x6007
 OD_ERROR_CODE: Final = 0x603F
 OD_CONTROLWORD: Final = 0x6040
