@@ -17,6 +17,9 @@ Example (every key optional)::
                  serial_base: 0x5D0B0000}
       faults:
         - {kind: drop_frames, cob_id: 0x201, start_s: 0.5, count: 30}
+        - {kind: stall_emulator, at_s: 2.0, duration_s: 0.04}   # timing: realtime only
+
+Fault kinds and their keys: :func:`sim_bus.faults.fault_from_section`.
 
 The drives themselves are the site's ``drives`` (:class:`drivers.config.DriveConfig`).
 Parsing is done once at start-up, never in the tick.
