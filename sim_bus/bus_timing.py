@@ -137,7 +137,7 @@ class _Pending:
     __slots__ = ("can_id", "data", "ready_s", "seq", "tag")
 
     def __init__(
-        self, ready_s: float, can_id: int, data: bytes | bytearray, seq: int, tag: int
+        self, ready_s: float, can_id: int, data: bytes | bytearray, seq: int, tag: float
     ) -> None:
         self.ready_s = ready_s
         self.can_id = can_id
@@ -174,14 +174,14 @@ class TransmitScheduler:
         can_id: int,
         data: bytes | bytearray,
         supersede: bool = False,
-        tag: int = 0,
+        tag: float = 0.0,
     ) -> None:
         """Queue a frame that is ready for transmission at ``ready_s``.
 
         ``supersede``: a frame of the same CAN id still waiting (not yet on the wire) is
         replaced by this one, as a CANopen PDO's transmit buffer holds only the newest
         sample (used for TPDOs; SDO, EMCY and heartbeat frames all go out). ``tag`` is
-        handed back by :meth:`due` (the emulator's SYNC count when the frame was queued).
+        handed back by :meth:`due` (the emulator: when the SYNC a TPDO answers arrived).
         """
         if supersede:
             for p in self._pending:
@@ -223,7 +223,7 @@ class TransmitScheduler:
             return None
         return max(self.bus_free_s, min(p.ready_s for p in self._pending))
 
-    def due(self, now_s: float) -> tuple[int, bytes | bytearray, float, int] | None:
+    def due(self, now_s: float) -> tuple[int, bytes | bytearray, float, float] | None:
         """The next frame whose transmission has ended by ``now_s`` (id, data, end time,
         the tag it was queued with)."""
         self._arbitrate(now_s)

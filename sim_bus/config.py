@@ -8,6 +8,7 @@ Example (every key optional)::
       bitrate_bps: 1000000      # default: the site bus's bit rate
       stuffing: worst           # worst | nominal | exact (bit stuffing charged per frame)
       processing_delay_s: 5.0e-5  # real time: SYNC/request to answer ready in the drive
+      stale_tpdo_periods: 2.0   # real time: drop a TPDO handed on later than this after its SYNC
       max_substep_s: 2.5e-4     # largest RK4 substep of the plant
       seed: 0                   # random source of rate-limited faults
       initial_state:
@@ -69,6 +70,9 @@ class EmulatorConfig:
     bitrate_bps: int = 1_000_000
     stuffing: StuffingModel = StuffingModel.WORST
     processing_delay_s: float = 50e-6
+    stale_tpdo_periods: float = 2.0
+    """Real time: a TPDO handed on more than this many periods after its SYNC arrived is
+    dropped instead (0: never)."""
     max_substep_s: float = 2.5e-4
     seed: int = 0
     q0_rad: tuple[float, float, float] = (-math.pi / 2.0, 0.0, 0.0)
@@ -96,6 +100,7 @@ class EmulatorConfig:
         delay = section.float(
             "processing_delay_s", d.processing_delay_s, min_value=0.0, max_value=0.01, unit="s"
         )
+        stale = section.float("stale_tpdo_periods", d.stale_tpdo_periods, min_value=0.0)
         substep = section.float(
             "max_substep_s", d.max_substep_s, min_value=1e-6, max_value=0.01, unit="s"
         )
@@ -143,6 +148,7 @@ class EmulatorConfig:
             bitrate_bps=bitrate,
             stuffing=stuffing,
             processing_delay_s=delay,
+            stale_tpdo_periods=stale,
             max_substep_s=substep,
             seed=seed,
             q0_rad=q0,

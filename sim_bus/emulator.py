@@ -24,9 +24,10 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
   whole backlog would send a burst of TPDOs that all carry the same, late sample, each
   taken by the master as the answer to one of its later SYNCs. For the same reason a
   TPDO still waiting for the bus is replaced by the drive's next one (a PDO transmit
-  buffer holds the newest sample), and a TPDO that the emulator only gets to hand on
-  after two later SYNCs have arrived is dropped (``stats.tpdos_lost_to_stalls``), so a
-  sample taken before a stall is never sent after it as if it were new.
+  buffer holds the newest sample), and a TPDO that the emulator only gets to hand on more
+  than ``stale_tpdo_periods`` (2) periods after its SYNC arrived is dropped
+  (``stats.tpdos_lost_to_stalls``), so a sample taken before a stall is never sent after
+  it as if it were new.
 
 ``start()`` / ``stop()`` run the emulator on its own thread; :meth:`ArmEmulator.process`
 handles one frame synchronously (for tests that want no thread). :func:`run_emulator_process`
@@ -69,8 +70,6 @@ from smdob.errors import ConfigError, SmdobError
 LOCKSTEP_RECV_TIMEOUT_S: Final = 0.05
 """How long the lockstep thread blocks in ``recv`` before checking for stop."""
 REALTIME_MAX_WAIT_S: Final = 0.01
-STALE_AFTER_SYNCS: Final = 2
-"""Real time: a TPDO not handed on before this many later SYNCs arrived is dropped."""
 
 
 LINK_DOWN_RETRY_S = 0.01
@@ -133,8 +132,8 @@ class ArmEmulator:
         self.realtime = cfg.timing is TimingMode.REALTIME
         self.now_s = 0.0
         self.sync_count = 0
-        self.syncs_seen = 0
-        """SYNC frames received, answered or not (a backlog's older ones are not)."""
+        self._sync_arrived_s = 0.0
+        """``time.time()`` at which the SYNC being answered arrived (its receive timestamp)."""
         self.applied_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
         self.on_sync_truth: Callable[[TruthSample], None] | None = None
         self.errors: list[BaseException] = []
@@ -312,7 +311,6 @@ class ArmEmulator:
                 with self.lock:  # it still took its time on the wire
                     self.stats.record(self.timing.frame_time_s(cob, frame.data), False)
                     self.stats.syncs_unanswered += 1
-                    self.syncs_seen += 1
                 continue
             self.process(frame)
 
@@ -325,6 +323,9 @@ class ArmEmulator:
         with self.lock:
             if not self._booted:
                 return
+            if cob in self._sync_cobs:
+                # python-can's receive timestamp (wall clock; 0 when a test made the frame)
+                self._sync_arrived_s = msg.timestamp if msg.timestamp > 0.0 else time.time()
             now = self._clock()
             self.stats.record(self.timing.frame_time_s(cob, data), False)
             if self.realtime:
@@ -344,7 +345,6 @@ class ArmEmulator:
         if self._routes_dirty:
             self._rebuild_routes()
         if cob in self._sync_cobs:
-            self.syncs_seen += 1
             self._on_sync(cob, now, data[0] if len(data) >= 1 else 0)
             return
         handler = self._routes.get(cob)
@@ -507,7 +507,7 @@ class ArmEmulator:
                 cob,
                 data,
                 cob in self._tpdo_cobs,
-                self.syncs_seen,
+                self._sync_arrived_s,
             )
             return
         self.stats.record(self.timing.frame_time_s(cob, data), True)
@@ -518,17 +518,23 @@ class ArmEmulator:
         (emulator clock). The emulator's thread calls it; public for thread-less tests."""
         scheduler = self.scheduler
         tpdo_cobs = self._tpdo_cobs
+        max_age_s = self.config.stale_tpdo_periods * self._period()
         while True:
             frame = scheduler.due(now)
             if frame is None:
                 return
-            cob, data, _end, syncs_then = frame
+            cob, data, _end, sync_arrived_s = frame
             self.stats.record(self.timing.frame_time_s(cob, data), True)
-            if cob in tpdo_cobs and self.syncs_seen - syncs_then >= STALE_AFTER_SYNCS:
-                # Two SYNCs came after the one this answers before it could be handed on
-                # (the process was not running): a real drive would have delivered it
-                # long before, and the master could mistake so old a sample for a new
-                # one. It is lost instead.
+            if (
+                max_age_s > 0.0
+                and cob in tpdo_cobs
+                and sync_arrived_s > 0.0
+                and time.time() - sync_arrived_s > max_age_s
+            ):
+                # Checked just before the hand-on: the SYNC this answers arrived too long
+                # ago (the process was not running). A real drive would have delivered it
+                # long before, and the master could mistake so old a sample for a new one
+                # (its SYNC echo repeats every 8 SYNCs). It is lost instead.
                 self.stats.tpdos_lost_to_stalls += 1
                 continue
             self._send_frame(cob, data)

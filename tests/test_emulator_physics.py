@@ -132,7 +132,11 @@ def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> Non
 def test_realtime_backlog_of_syncs_is_answered_once() -> None:
     """A stalled real-time emulator (StallEmulator) finds five SYNCs queued: it answers the
     newest only (one TPDO per drive, not a burst of five carrying the same late sample)."""
-    cfg = EmulatorConfig(timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0))
+    # (answers handed on long after their SYNC are dropped by default: not here, so that
+    # the coalescing alone is seen)
+    cfg = EmulatorConfig(
+        timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0), stale_tpdo_periods=0.0
+    )
     channel = "sim_bus-backlog-test"
     ebus = can.Bus(interface="virtual", channel=channel)
     emulator = ArmEmulator(ebus, cfg)
@@ -164,11 +168,10 @@ def test_realtime_backlog_of_syncs_is_answered_once() -> None:
         ebus.shutdown()
 
 
-def test_realtime_tpdo_handed_on_after_two_later_syncs_is_dropped() -> None:
-    """Thread-less: the emulator answers a SYNC and its first TPDO is on the wire when two
-    more SYNCs arrive before it gets to hand it on (as after a stall of its process): that
-    one is dropped and counted, not sent as if new; the newest answers all go out. Without
-    later SYNCs, even a late hand-on goes out."""
+def test_realtime_tpdo_handed_on_long_after_its_sync_is_dropped() -> None:
+    """Thread-less: the emulator answers a SYNC and hands the answers on at once (they go
+    out, one per drive), or answers a SYNC that arrived 50 ms earlier, as after a stall of
+    its process (dropped and counted, not sent as if new)."""
     cfg = EmulatorConfig(timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0))
     channel = "sim_bus-late-tpdo-test"
     ebus = can.Bus(interface="virtual", channel=channel)
@@ -183,8 +186,12 @@ def test_realtime_tpdo_handed_on_after_two_later_syncs_is_dropped() -> None:
                 got.append(msg.arbitration_id)
         return got
 
-    def sync() -> None:
-        emulator.process(can.Message(arbitration_id=o.COB_SYNC, data=b"", is_extended_id=False))
+    def sync(arrived_s: float) -> None:
+        emulator.process(
+            can.Message(
+                timestamp=arrived_s, arbitration_id=o.COB_SYNC, data=b"", is_extended_id=False
+            )
+        )
 
     try:
         emulator.boot()
@@ -194,20 +201,16 @@ def test_realtime_tpdo_handed_on_after_two_later_syncs_is_dropped() -> None:
                 can.Message(arbitration_id=0x600 + node, data=request, is_extended_id=False)
             )
         emulator.process(can.Message(arbitration_id=0x000, data=[1, 0], is_extended_id=False))
-        sync()
-        emulator.deliver_due(emulator.plant.t_s + 0.05)  # 50 ms late, no later SYNC
+        sync(time.time())
+        for i in range(1, 40):  # on time: 0.1 ms steps past the SYNC
+            emulator.deliver_due(emulator.plant.t_s + i * 1e-4)
         assert sorted(received()) == sorted(tpdos)
         assert emulator.stats.tpdos_lost_to_stalls == 0
-        time.sleep(0.002)
-        sync()
-        emulator.deliver_due(emulator.plant.t_s + 1e-4)  # 0x181 is now on the wire
+        sync(time.time() - 0.05)  # it arrived 50 ms ago: 50 periods
+        for i in range(1, 40):
+            emulator.deliver_due(emulator.plant.t_s + i * 1e-4)
         assert received() == []
-        time.sleep(0.002)
-        sync()
-        sync()  # two later SYNCs: 0x182 and 0x183 superseded, 0x181 in flight
-        emulator.deliver_due(emulator.plant.t_s + 0.05)
-        assert sorted(received()) == sorted(tpdos)  # the newest answers, once each
-        assert emulator.stats.tpdos_lost_to_stalls == 1
+        assert emulator.stats.tpdos_lost_to_stalls == 3
     finally:
         watch.shutdown()
         ebus.shutdown()
