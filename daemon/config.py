@@ -31,7 +31,7 @@ from typing import Final
 
 from daemon.config_expr import ExprSection
 from daemon.config_yaml import load_yaml_file
-from drivers.can_timing import frame_bits, frame_time_s
+from drivers.budget import tick_budget
 from drivers.config import (
     BusConfig,
     DriveConfig,
@@ -62,9 +62,6 @@ the paper's Yaskawa SGMAH and Faulhaber 2342 motors are about 3x rated)."""
 RPDO_TIMEOUT_MIN_PERIODS: Final = 2
 """A drive-side RPDO timeout shorter than this many tick periods would fault on one late tick."""
 
-_TORQUE_RPDO_BYTES: Final = 4  # controlword u16 + target torque i16
-_VELOCITY_RPDO_BYTES: Final = 6  # controlword u16 + target velocity i32
-_TPDO_BYTES: Final = 8  # statusword u16 + position i32 + torque i16
 _OCTAL_MODE = re.compile(r"0?[0-7]{3,4}")
 
 
@@ -462,21 +459,6 @@ def _check_protocol_against_tick(
         )
 
 
-def tick_frames_bus_time_s(
-    bus: BusConfig, nodes: tuple[DriveConfig, ...], sync_counter: bool = False
-) -> float:
-    """Worst-case bus time of one tick: SYNC (with its counter byte when ``sync_counter``),
-    one RPDO1 and one TPDO1 per drive (s).
-
-    Every frame is charged its maximum bit stuffing (55 + 10n bits, CAN-TIMING.md).
-    """
-    bits = frame_bits(1 if sync_counter else 0)  # SYNC
-    for node in nodes:
-        rpdo = _TORQUE_RPDO_BYTES if node.role is DriveRole.JOINT_TORQUE else _VELOCITY_RPDO_BYTES
-        bits += frame_bits(rpdo) + frame_bits(_TPDO_BYTES)
-    return frame_time_s(bits, bus.bitrate_bps)
-
-
 def _check_bus_budget(
     top: Section,
     bus: BusConfig,
@@ -484,7 +466,7 @@ def _check_bus_budget(
     tick: TickConfig,
     sync_counter: bool,
 ) -> None:
-    per_tick_s = tick_frames_bus_time_s(bus, nodes, sync_counter)
+    per_tick_s = tick_budget(nodes, tick.rate_hz, bus, sync_counter).worst_s
     load = per_tick_s * tick.rate_hz
     if load > bus.load_ceiling:
         max_rate = math.floor(bus.load_ceiling / per_tick_s)

@@ -65,7 +65,8 @@ class BusStatistics:
     syncs_unanswered: int = 0
     """SYNCs found in a backlog behind a newer SYNC and not answered (real-time mode)."""
     tpdos_lost_to_stalls: int = 0
-    """TPDOs not delivered because the emulator got to them over a period late (real time)."""
+    """TPDOs not delivered because the emulator would have handed them on more than
+    ``stale_tpdo_periods`` after their SYNC arrived (real time)."""
     bits_time_s: float = 0.0
     tick_busy_s: float = 0.0
     last_tick_busy_s: float = 0.0
