@@ -26,7 +26,10 @@ Buses (``--bus``):
 
 ``--mode lockstep``: the 5 s SMDOB step through the bus in lockstep (default site,
 emulator lockstep, fresh session per run), wall time and real-time factor
-(ticks · T / wall), with and without the recorder, median of ``--runs``.
+(ticks · T / wall), median of ``--runs``, in three conditions taken in rotating order:
+recorder on and recorder off with the tick and the emulator sharing one CPU (as
+``smdob run`` does, :mod:`smdob_hil.co_schedule`), and recorder on with the two threads
+left to the scheduler; the report gives the ratio of the first to the third.
 
     .venv/bin/python bench/daemon_loop.py --bus virtual [--duration-s 60] [--json]
     tools/netns-run .venv/bin/python bench/daemon_loop.py --bus udp [--duration-s 60] [--json]
@@ -69,7 +72,14 @@ from daemon.tick_loop import SPIN_UP_S, JobStatus
 from drivers.config import BusConfig
 from sim_bus.config import EmulatorConfig
 from sim_bus.emulator import StopFlag, run_emulator_process
-from smdob_hil.embedded import Session, emulator_config, run_job, session
+from smdob_hil.co_schedule import shared_cpu
+from smdob_hil.embedded import (
+    Session,
+    emulator_config,
+    lockstep_emulator_thread,
+    run_job,
+    session,
+)
 
 BUS_CHANNELS = {
     "virtual": ("virtual", "smdob"),
@@ -183,8 +193,11 @@ def realtime_run(
     return record
 
 
-def lockstep_once(bus: str, recorder: bool) -> dict[str, float]:
-    """One 5 s step in lockstep in a fresh session; wall time of the job (bring-up excluded)."""
+def lockstep_once(bus: str, recorder: bool, co_schedule: bool = True) -> dict[str, float]:
+    """One 5 s step in lockstep in a fresh session; wall time of the job (bring-up excluded).
+
+    ``co_schedule``: the tick and the in-process emulator share one CPU, as ``smdob run``
+    does (:mod:`smdob_hil.co_schedule`); False lets the scheduler place them."""
     interface, channel = BUS_CHANNELS[bus]
     site = bench_site(
         interface=interface,
@@ -197,7 +210,7 @@ def lockstep_once(bus: str, recorder: bool) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp, bench_session(site, bus) as sess:
         start = time.perf_counter()
         if recorder:
-            outcome = run_job(sess, job, Path(tmp))
+            outcome = run_job(sess, job, Path(tmp), co_schedule=co_schedule)
         else:
             proto = sess.protocol
             for _ in range(3):  # as embedded.run_job does
@@ -205,7 +218,9 @@ def lockstep_once(bus: str, recorder: bool) -> dict[str, float]:
                 proto.collect_feedback(time.monotonic() + 0.1)
                 proto.send_commands()
             built = build_job(job, site, (proto.positions_rad[0], proto.positions_rad[1]))
-            outcome = sess.loop.run_job(built, threading.Event(), None)
+            thread_id = lockstep_emulator_thread(sess) if co_schedule else None
+            with shared_cpu(thread_id):
+                outcome = sess.loop.run_job(built, threading.Event(), None)
         wall = time.perf_counter() - start
     if outcome.status is not JobStatus.COMPLETED:
         raise RuntimeError(f"job {outcome.status.value}: {outcome.reason}")
@@ -214,12 +229,18 @@ def lockstep_once(bus: str, recorder: bool) -> dict[str, float]:
 
 
 def lockstep_runs(bus: str, runs: int) -> dict[str, object]:
-    """Median of ``runs`` lockstep step jobs with and without the recorder (interleaved)."""
-    results: dict[str, list[dict[str, float]]] = {"recorder_on": [], "recorder_off": []}
+    """Median of ``runs`` lockstep step jobs in each condition (see the module docstring)."""
+    conditions = {
+        "recorder_on": (True, True),
+        "recorder_off": (False, True),
+        "recorder_on_not_co_scheduled": (True, False),
+    }
+    results: dict[str, list[dict[str, float]]] = {name: [] for name in conditions}
+    names = list(conditions)
     for i in range(runs):
-        order = (True, False) if i % 2 == 0 else (False, True)
-        for on in order:
-            results["recorder_on" if on else "recorder_off"].append(lockstep_once(bus, on))
+        for name in names[i % len(names) :] + names[: i % len(names)]:  # rotate the order
+            recorder, co_schedule = conditions[name]
+            results[name].append(lockstep_once(bus, recorder, co_schedule))
     record: dict[str, object] = {
         "measurement": f"daemon_loop_{bus}_lockstep",
         "job": "step 5 s (+0.5 s spin-up), SMDOB eq. (26)",
@@ -234,6 +255,9 @@ def lockstep_runs(bus: str, runs: int) -> dict[str, object]:
             "wall_s_all": " ".join(f"{w:.3f}" for w in walls),
             "ticks": int(items[0]["ticks"]),
         }
+    on = statistics.median(r["rtf"] for r in results["recorder_on"])
+    apart = statistics.median(r["rtf"] for r in results["recorder_on_not_co_scheduled"])
+    record["rtf_ratio_co_scheduled_to_not"] = round(on / apart, 2)
     record["machine"] = machine()
     return record
 

@@ -178,6 +178,13 @@ class ArmEmulator:
         self._thread = threading.Thread(target=target, name="sim_bus-emulator", daemon=True)
         self._thread.start()
 
+    @property
+    def native_thread_id(self) -> int | None:
+        """The kernel's id of the emulator's thread (for ``os.sched_setaffinity``), or None
+        when it is not running."""
+        thread = self._thread
+        return thread.native_id if thread is not None and thread.is_alive() else None
+
     def stop(self, timeout_s: float = 2.0) -> None:
         """Stop the thread (the bus stays open: its owner shuts it down)."""
         self._stop.set()

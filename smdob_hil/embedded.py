@@ -37,6 +37,7 @@ from sim_bus.config import EmulatorConfig
 from sim_bus.emulator import ArmEmulator
 from smdob.errors import BusError
 from smdob.schema import Section
+from smdob_hil.co_schedule import shared_cpu
 
 T = TypeVar("T")
 
@@ -125,11 +126,15 @@ def run_job(
     results_dir: Path,
     stop: threading.Event | None = None,
     metadata: Mapping[str, Mapping[str, str]] | None = None,
+    *,
+    co_schedule: bool = True,
 ) -> JobOutcome:
     """Run one job in ``sess``, recorded to ``results_dir``; returns its outcome.
 
     ``metadata`` adds records to the recording's metadata (the daemon's ``realtime`` and
     ``daemon`` records); a record named like a default one (``job``, ``site``) updates it.
+    With an in-process lockstep emulator, the job's tick and the emulator's thread share
+    one CPU (:mod:`smdob_hil.co_schedule`) unless ``co_schedule`` is False.
     """
     proto = sess.protocol
     period = sess.site.tick.period_s
@@ -152,7 +157,16 @@ def run_job(
         return build_job(job, sess.site, q_now), Recorder(recording_path(results_dir, job), records)
 
     built, recorder = supervised(proto, period, prepare)
-    return sess.loop.run_job(built, stop or threading.Event(), recorder)
+    with shared_cpu(lockstep_emulator_thread(sess) if co_schedule else None):
+        return sess.loop.run_job(built, stop or threading.Event(), recorder)
+
+
+def lockstep_emulator_thread(sess: Session) -> int | None:
+    """The thread id of the session's in-process emulator if it runs in lockstep, else None."""
+    emulator = sess.emulator
+    if emulator is None or emulator.realtime:
+        return None
+    return emulator.native_thread_id
 
 
 def supervised(protocol: DriveProtocol, period_s: float, work: Callable[[], T]) -> T:
