@@ -31,10 +31,12 @@ from daemon.job_build import build_job
 from daemon.recording import Recorder
 from daemon.recording_layout import (
     COMPUTE_US,
+    CPU_US,
     FEEDBACK_LATENCY_US,
     LATENESS_US,
     METADATA_JOB,
     OVERRUNS,
+    RUN_WAIT_US,
     SLACK_US,
     TICK,
     TICK_WIDTH,
@@ -67,6 +69,30 @@ def describe(values: np.ndarray) -> dict[str, float]:
     out["max"] = round(float(v[-1]), 1) if len(v) else math.nan
     out["n"] = len(v)
     return out
+
+
+def cpu_seconds() -> dict[str, float]:
+    """The machine's cumulative CPU time by kind (``/proc/stat``, all CPUs, seconds):
+    ``busy`` (user, nice, system, irq, softirq), ``idle`` and ``steal`` (time the
+    hypervisor ran something else while a virtual CPU wanted to run). Empty where
+    ``/proc/stat`` is missing. Subtract two readings for a run's share."""
+    try:
+        first = Path("/proc/stat").read_text().splitlines()[0].split()
+    except (OSError, IndexError):
+        return {}
+    ticks = [int(v) for v in first[1:]]
+    hz = float(os.sysconf("SC_CLK_TCK"))
+    user, nice, system, idle, iowait, irq, softirq, steal = (ticks + [0] * 8)[:8]
+    return {
+        "busy": (user + nice + system + irq + softirq) / hz,
+        "idle": (idle + iowait) / hz,
+        "steal": steal / hz,
+    }
+
+
+def cpu_share(before: Mapping[str, float], after: Mapping[str, float]) -> dict[str, float]:
+    """Seconds of each kind between two :func:`cpu_seconds` readings (summed over CPUs)."""
+    return {k: round(after[k] - before[k], 2) for k in before if k in after}
 
 
 def machine() -> dict[str, object]:
@@ -275,42 +301,114 @@ class MemoryRecorder:
             "compute_us": r[:, COMPUTE_US],
             "slack_us": r[:, SLACK_US],
             "overruns": r[:, OVERRUNS],
+            "cpu_us": r[:, CPU_US],
+            "run_wait_us": r[:, RUN_WAIT_US],
         }
 
 
-def classify_misses(timing: Mapping[str, np.ndarray], period_us: float) -> dict[str, object]:
+class Stalls:
+    """Intervals of ``time.monotonic`` during which another process (the bare loop) was
+    held up: each of its wake-ups spans ``[deadline, wake]``. Sorted and disjoint."""
+
+    def __init__(self, deadline_mono_s: np.ndarray, wake_mono_s: np.ndarray) -> None:
+        order = np.argsort(deadline_mono_s)
+        self.start = np.asarray(deadline_mono_s, dtype=np.float64)[order]
+        self.end = np.maximum(self.start, np.asarray(wake_mono_s, dtype=np.float64)[order])
+
+    def overlap_s(self, a: float, b: float) -> float:
+        """Seconds of ``[a, b]`` inside the intervals."""
+        i0 = int(np.searchsorted(self.end, a, side="right"))
+        i1 = int(np.searchsorted(self.start, b, side="left"))
+        if i1 <= i0:
+            return 0.0
+        lo = np.maximum(self.start[i0:i1], a)
+        hi = np.minimum(self.end[i0:i1], b)
+        return float(np.clip(hi - lo, 0.0, None).sum())
+
+
+def classify_misses(
+    timing: Mapping[str, np.ndarray],
+    period_us: float,
+    sync_mono_s: np.ndarray | None = None,
+    stalls: Stalls | None = None,
+) -> dict[str, object]:
     """Count missed periods and say, for each tick that woke a period or more late, why.
 
-    A tick whose ``overruns`` count rose woke at least one period late. If the tick
-    before it still had slack ≥ 0 (its read, update and write ended before this tick's
-    deadline), the wake-up itself was late: the machine (scheduler, another process).
-    Otherwise the previous tick's own work overran the period; it is attributed to
-    compute if that tick's compute exceeded its feedback latency, else to bus I/O.
+    A tick whose ``overruns`` count rose woke at least one period late. If the tick before
+    it still had slack ≥ 0 (its read, update and write ended before this tick's deadline),
+    the wake-up itself was late: ``machine`` (scheduler, another process). Otherwise the
+    previous tick's own span ran past the deadline by ``-slack``: that overrun is the
+    machine's (``machine_run_queue``) when the tick thread's run-queue wait in that span
+    (``run_wait_us``, from its schedstat: ready to run, but the CPU was given to another
+    task) covers it, since without the wait the tick would have ended in time. An overrun
+    not covered is the loop's own: ``compute`` if that tick's compute exceeded its feedback
+    latency, else ``io`` (the read phase: the feedback wait, or a system call that returned
+    after its timeout). Without schedstat (``run_wait_us`` NaN) no overrun is credited to
+    the machine. For every own miss, ``cpu_us`` and ``run_wait_us`` of its span are listed.
+
+    With ``sync_mono_s`` (the ``time.monotonic`` of each tick's SYNC) and ``stalls`` (when
+    a concurrent bare loop was held up), an overrun not covered by the run-queue wait is
+    ``machine_stall`` when the bare loop, another process doing nothing, was held up for
+    at least the uncovered part of the overrun interval, less one period (the whole
+    machine or virtual CPU stopped; the tick thread was then neither running nor queued,
+    which schedstat cannot see; the bare loop sleeps between deadlines, so up to one
+    period of a stall is invisible to it). Each own miss also lists ``bare_held_us``,
+    that overlap.
     """
     overruns = np.asarray(timing["overruns"], dtype=np.float64)
     slack = np.asarray(timing["slack_us"], dtype=np.float64)
     compute = np.asarray(timing["compute_us"], dtype=np.float64)
     feedback = np.asarray(timing["feedback_latency_us"], dtype=np.float64)
+    nan = np.full(len(overruns), math.nan)
+    cpu = np.asarray(timing.get("cpu_us", nan), dtype=np.float64)
+    run_wait = np.asarray(timing.get("run_wait_us", nan), dtype=np.float64)
     if len(overruns) == 0:
-        return {"missed_periods": 0, "late_ticks": 0, "machine": 0, "compute": 0, "io": 0}
+        return {
+            "missed_periods": 0,
+            "late_ticks": 0,
+            "machine": 0,
+            "machine_run_queue": 0,
+            "machine_stall": 0,
+            "compute": 0,
+            "io": 0,
+        }
+    lateness = np.asarray(timing["lateness_us"], dtype=np.float64)
     steps = np.diff(overruns, prepend=0.0)
     late_idx = np.nonzero(steps > 0)[0]
-    machine_n = compute_n = io_n = 0
+    machine_n = run_queue_n = stall_n = compute_n = io_n = 0
     worst_own: list[dict[str, float]] = []
     for i in late_idx:
         if i == 0 or slack[i - 1] >= 0.0:
             machine_n += 1
             continue
-        if compute[i - 1] > feedback[i - 1]:
+        j = i - 1
+        overrun_us = -slack[j]
+        if run_wait[j] >= overrun_us:  # False for NaN
+            run_queue_n += 1
+            continue
+        held_us = math.nan
+        if sync_mono_s is not None and stalls is not None:
+            end_s = sync_mono_s[j] + (period_us - lateness[j] - slack[j]) * 1e-6
+            held_us = stalls.overlap_s(end_s - overrun_us * 1e-6, end_s) * 1e6
+            waited_us = run_wait[j] if math.isfinite(run_wait[j]) else 0.0
+            # The bare loop sleeps between its deadlines: a stall shows in it only from
+            # its next deadline on, so up to one period of a stall is invisible to it.
+            if held_us >= overrun_us - waited_us - period_us:
+                stall_n += 1
+                continue
+        if compute[j] > feedback[j]:
             compute_n += 1
         else:
             io_n += 1
         worst_own.append(
             {
-                "tick": float(i - 1),
-                "slack_us": round(float(slack[i - 1]), 1),
-                "compute_us": round(float(compute[i - 1]), 1),
-                "feedback_latency_us": round(float(feedback[i - 1]), 1),
+                "tick": float(j),
+                "slack_us": round(float(slack[j]), 1),
+                "compute_us": round(float(compute[j]), 1),
+                "feedback_latency_us": round(float(feedback[j]), 1),
+                "cpu_us": round(float(cpu[j]), 1),
+                "run_wait_us": round(float(run_wait[j]), 1),
+                "bare_held_us": round(held_us, 1),
             }
         )
     worst_own.sort(key=lambda d: d["slack_us"])
@@ -318,6 +416,8 @@ def classify_misses(timing: Mapping[str, np.ndarray], period_us: float) -> dict[
         "missed_periods": int(overruns[-1]),
         "late_ticks": len(late_idx),
         "machine": machine_n,
+        "machine_run_queue": run_queue_n,
+        "machine_stall": stall_n,
         "compute": compute_n,
         "io": io_n,
         "own_examples": worst_own[:5],
@@ -325,14 +425,21 @@ def classify_misses(timing: Mapping[str, np.ndarray], period_us: float) -> dict[
     }
 
 
-def timing_summary(timing: Mapping[str, np.ndarray], period_us: float) -> dict[str, object]:
-    """Percentiles of every timing column and the classified misses."""
+def timing_summary(
+    timing: Mapping[str, np.ndarray],
+    period_us: float,
+    sync_mono_s: np.ndarray | None = None,
+    stalls: Stalls | None = None,
+) -> dict[str, object]:
+    """Percentiles of every timing column and the classified misses (see
+    :func:`classify_misses` for the optional arguments)."""
     return {
         "lateness_us": describe(timing["lateness_us"]),
         "compute_us": describe(timing["compute_us"]),
         "feedback_latency_us": describe(timing["feedback_latency_us"]),
         "slack_us": describe(timing["slack_us"]),
-        "misses": classify_misses(timing, period_us),
+        "run_wait_us": describe(timing["run_wait_us"]),
+        "misses": classify_misses(timing, period_us, sync_mono_s, stalls),
     }
 
 

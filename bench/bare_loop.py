@@ -23,15 +23,44 @@ import time
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from multiprocessing.synchronize import Event
+from typing import NamedTuple
 
 import numpy as np
 from _loop_common import describe, emit, machine, set_fifo
 
+from daemon.sched_probe import ThreadSchedProbe
 
-def bare_loop(period_s: float, ticks: int) -> tuple[np.ndarray, int]:
-    """Sleep to ``ticks`` absolute deadlines; return the lateness of each wake-up (µs) and
-    the number of missed periods."""
+
+class BareResult(NamedTuple):
+    """Per wake-up: lateness (µs); the loop thread's CPU time and run-queue wait since the
+    previous wake-up (µs, :mod:`daemon.sched_probe`, NaN without schedstat); and the
+    missed periods."""
+
+    lateness_us: np.ndarray
+    cpu_us: np.ndarray
+    run_wait_us: np.ndarray
+    missed: int
+    deadline_mono_s: np.ndarray
+    """``time.monotonic`` of each wake-up's deadline, before any skip (so a wake-up held
+    up by the machine spans ``[deadline_mono_s, wake_mono_s]``)."""
+    wake_mono_s: np.ndarray
+
+
+def bare_loop(period_s: float, ticks: int) -> BareResult:
+    """Sleep to ``ticks`` absolute deadlines; return the lateness of each wake-up, the
+    thread's schedstat differences per wake-up, and the number of missed periods. The
+    schedstat read (one ``preadv``, as the tick loop does) is the only work besides the
+    clock, so the CPU time it records is what the machine charges a thread that does
+    almost nothing."""
     lateness = np.zeros(ticks)
+    deadline_mono = np.zeros(ticks)
+    wake_mono = np.zeros(ticks)
+    cpu_us = np.full(ticks, np.nan)
+    wait_us = np.full(ticks, np.nan)
+    probe = ThreadSchedProbe()
+    probed = probe.open()
+    cpu_prev = probe.cpu_ns
+    wait_prev = probe.wait_ns
     monotonic = time.monotonic
     sleep = time.sleep
     missed = 0
@@ -45,7 +74,10 @@ def bare_loop(period_s: float, ticks: int) -> tuple[np.ndarray, int]:
             remaining = deadline - (monotonic() - origin)
             if remaining > 0.0:
                 sleep(remaining)
-            late = (monotonic() - origin) - deadline
+            woke = monotonic()
+            late = (woke - origin) - deadline
+            deadline_mono[i] = origin + deadline
+            wake_mono[i] = woke
             if late >= period_s:
                 skip = int(late // period_s)
                 missed += skip
@@ -53,18 +85,23 @@ def bare_loop(period_s: float, ticks: int) -> tuple[np.ndarray, int]:
                 deadline += skip * period_s
                 late -= skip * period_s
             lateness[i] = late * 1e6
+            if probed and probe.sample():
+                cpu_us[i] = (probe.cpu_ns - cpu_prev) * 1e-3
+                wait_us[i] = (probe.wait_ns - wait_prev) * 1e-3
+                cpu_prev = probe.cpu_ns
+                wait_prev = probe.wait_ns
             k += 1
             deadline += period_s
     finally:
         gc.enable()
-    return lateness, missed
+        probe.close()
+    return BareResult(lateness, cpu_us, wait_us, missed, deadline_mono, wake_mono)
 
 
 def _child(period_s: float, ticks: int, go: Event, conn: Connection, fifo: int) -> None:
     set_fifo(fifo)
     go.wait()
-    lateness, missed = bare_loop(period_s, ticks)
-    conn.send((lateness, missed))
+    conn.send(tuple(bare_loop(period_s, ticks)))
     conn.close()
 
 
@@ -90,14 +127,14 @@ class BareLoopProcess:
         """Start the loop now."""
         self._go.set()
 
-    def result(self, timeout_s: float = 600.0) -> tuple[np.ndarray, int]:
-        """Wait for the loop's lateness array (µs) and missed periods."""
+    def result(self, timeout_s: float = 600.0) -> BareResult:
+        """Wait for the loop's result."""
         if not self._recv.poll(timeout_s):
             self._proc.kill()
             raise TimeoutError("bare loop did not finish")
-        lateness, missed = self._recv.recv()
+        result = BareResult(*self._recv.recv())
         self._proc.join(5.0)
-        return lateness, missed
+        return result
 
 
 def start_process(period_s: float, duration_s: float, fifo: int = 0) -> BareLoopProcess:
@@ -113,14 +150,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--duration-s", type=float, default=60.0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    lateness, missed = bare_loop(args.period_s, round(args.duration_s / args.period_s))
+    result = bare_loop(args.period_s, round(args.duration_s / args.period_s))
     emit(
         {
             "measurement": "bare_loop",
             "period_s": args.period_s,
             "duration_s": args.duration_s,
-            "lateness_us": describe(lateness),
-            "missed_periods": missed,
+            "lateness_us": describe(result.lateness_us),
+            "cpu_us": describe(result.cpu_us),
+            "run_wait_us": describe(result.run_wait_us),
+            "missed_periods": result.missed,
             "machine": machine(),
         },
         args.json,

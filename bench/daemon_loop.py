@@ -40,6 +40,7 @@ left to the scheduler; the report gives the ratio of the first to the third.
 from __future__ import annotations
 
 import argparse
+import math
 import multiprocessing as mp
 import statistics
 import sys
@@ -50,9 +51,13 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 
+import numpy as np
 from _loop_common import (
     MCAST_GROUP,
+    Stalls,
     bench_site,
+    cpu_seconds,
+    cpu_share,
     describe,
     emit,
     hold_job,
@@ -152,15 +157,29 @@ def realtime_run(
     wall_s = duration_s + SPIN_UP_S + 0.05
     bare_proc = start_process(period, wall_s, fifo) if bare else None
     with tempfile.TemporaryDirectory() as tmp, bench_session(site, bus, fifo) as sess:
+        cpu_before = cpu_seconds()
         outcome, _ = run_bench_job(
             sess,
             job,
             keep_dir if keep_dir is not None else Path(tmp),
             on_start=bare_proc.go if bare_proc is not None else None,
         )
+        cpu_used = cpu_share(cpu_before, cpu_seconds())
+        origin_mono_s = sess.loop.clock.to_wall(0.0)  # this job's clock origin
         if outcome.recording is None:
             raise RuntimeError("no recording")
         rec = read_recording(outcome.recording)
+    # The monotonic time of each tick's SYNC: job time t_s counts from the first tick's
+    # deadline (t_first), which the first tick's SYNC followed by its lateness.
+    t_s = np.asarray(rec.ticks["t_s"], dtype=np.float64)
+    t_first = t_s[0] - rec.timing["lateness_us"][0] * 1e-6 if len(t_s) else 0.0
+    sync_mono_s = origin_mono_s + (t_s - t_first)
+    bare_result = bare_proc.result() if bare_proc is not None else None
+    stalls = (
+        Stalls(bare_result.deadline_mono_s, bare_result.wake_mono_s)
+        if bare_result is not None
+        else None
+    )
     record: dict[str, object] = {
         "measurement": f"daemon_loop_{bus}_realtime",
         "bus": f"{interface} {channel}",
@@ -174,17 +193,26 @@ def realtime_run(
         "missed_deadlines": outcome.missed_deadlines,
         "feedback_timeouts": outcome.feedback_timeouts,
         "recorder_dropped_ticks": (rec.summary or {}).get("dropped_ticks"),
-        **timing_summary(rec.timing, period * 1e6),
+        **timing_summary(rec.timing, period * 1e6, sync_mono_s, stalls),
+        "ticks_charged_over_1ms_cpu": int(np.sum(rec.timing["cpu_us"] > 1000.0)),
+        "machine_cpu_s_during_job": cpu_used,
     }
-    if bare_proc is not None:
-        lateness, missed = bare_proc.result()
-        bare_stats = describe(lateness)
+    if bare_result is not None:
+        # Compared over the job's own window: a job that ended early (a fault) is set
+        # against the bare loop's wake-ups up to the job's last tick only.
+        window_end_s = sync_mono_s[-1] + period if len(sync_mono_s) else math.inf
+        inside = bare_result.wake_mono_s <= window_end_s
+        late_total_s = bare_result.wake_mono_s[inside] - bare_result.deadline_mono_s[inside]
+        bare_stats = describe(bare_result.lateness_us[inside])
         ours = record["lateness_us"]
         assert isinstance(ours, dict)
         record["bare_loop"] = {
-            "how": "concurrently, separate process, same period and clock",
+            "how": "concurrently, separate process, same period and clock, same window",
             "lateness_us": bare_stats,
-            "missed_periods": missed,
+            "missed_periods": int(np.floor(late_total_s / period).sum()),
+            "cpu_us": describe(bare_result.cpu_us[inside]),
+            "run_wait_us": describe(bare_result.run_wait_us[inside]),
+            "periods_charged_over_1ms_cpu": int(np.sum(bare_result.cpu_us[inside] > 1000.0)),
         }
         record["lateness_ratio_to_bare"] = {
             k: ratio(ours[k], bare_stats[k]) for k in ("p50", "p99", "p99.9", "max")

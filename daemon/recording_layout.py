@@ -17,7 +17,7 @@ import json
 from enum import Enum, IntEnum
 from typing import Final
 
-LAYOUT_VERSION: Final = 1
+LAYOUT_VERSION: Final = 2
 """Bumped whenever the slot layout or a schema changes (written to the ``recording`` metadata)."""
 
 # Offsets into a tick slot (float64). Two-element groups are (joint 1, joint 2); three
@@ -42,7 +42,9 @@ FEEDBACK_LATENCY_US: Final = 30  # SYNC sent -> last TPDO received (µs)
 COMPUTE_US: Final = 31  # control step time (µs)
 SLACK_US: Final = 32  # time left in the period after the commands were sent (µs)
 OVERRUNS: Final = 33  # missed periods so far in this job
-TICK_WIDTH: Final = 34
+CPU_US: Final = 34  # tick thread's time on a CPU since the previous tick's end (µs)
+RUN_WAIT_US: Final = 35  # tick thread's run-queue wait since the previous tick's end (µs)
+TICK_WIDTH: Final = 36
 
 TICK_FIELDS: Final[tuple[tuple[str, int, int], ...]] = (
     ("t_s", T_S, 1),
@@ -69,8 +71,16 @@ TIMING_FIELDS: Final[tuple[tuple[str, int, int], ...]] = (
     ("compute_us", COMPUTE_US, 1),
     ("slack_us", SLACK_US, 1),
     ("overruns", OVERRUNS, 1),
+    ("cpu_us", CPU_US, 1),
+    ("run_wait_us", RUN_WAIT_US, 1),
 )
-"""(name, offset, width) of each field of the ``/timing`` message (which also has ``tick``)."""
+"""(name, offset, width) of each field of the ``/timing`` message (which also has ``tick``).
+
+``cpu_us`` and ``run_wait_us`` come from the tick thread's ``schedstat``
+(:mod:`daemon.sched_probe`), read once per tick after the write phase; each covers the span
+from the previous tick's reading to this one (this tick's wake-up, read, update and write).
+``run_wait_us`` is time the thread was runnable but the scheduler ran something else. Both
+are null where the kernel does not provide them."""
 
 INTEGER_FIELDS: Final = frozenset({"tick", "statusword", "overruns"})
 """Fields written as JSON integers."""

@@ -139,7 +139,7 @@ def _columns(
     for name, _, width in fields:
         rows: list[list[float]] = []
         for message in messages:
-            value = message[name]
+            value = message.get(name)  # None (null) in an older layout: NaN
             items = value if isinstance(value, list) else [value]
             rows.append([_number(v) for v in items])
         columns[name] = _group(rows, width) if rows else np.zeros((0, width) if width > 1 else 0)

@@ -52,12 +52,13 @@ class ThreadSchedProbe:
         self.cpu_ns = 0
         self.wait_ns = 0
 
-    def open(self) -> bool:
-        """Open the calling thread's ``schedstat`` and take a first sample. Not for the tick
-        (it opens a file); returns whether the counters are available."""
+    def open(self, path: str = SCHEDSTAT_PATH) -> bool:
+        """Open the calling thread's ``schedstat`` (or ``path``, in the same format) and take
+        a first sample. Not for the tick (it opens a file); returns whether the counters are
+        available."""
         self.close()
         try:
-            self._fd = os.open(SCHEDSTAT_PATH, os.O_RDONLY | os.O_CLOEXEC)
+            self._fd = os.open(path, os.O_RDONLY | os.O_CLOEXEC)
         except OSError:
             self._fd = -1
             return False

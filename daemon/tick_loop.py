@@ -14,10 +14,13 @@ Each tick has three phases, as ros2_control's read → update → write:
 * **write**: the RPDOs.
 
 Per tick it measures wake-up lateness, feedback latency (SYNC → last TPDO), compute time,
-the slack left in the period, and counts missed periods. A late tick does not burst to
-catch up: the periods it missed are skipped and counted, the warning is throttled, and the
-controller gets the true elapsed time. An overrun budget (consecutive misses, misses per
-second, consecutive feedback timeouts) turns overruns into a fault.
+the slack left in the period, and counts missed periods; with a recorder, it also records
+the tick thread's CPU time and run-queue wait (:mod:`daemon.sched_probe`), which say
+whether a miss was the machine's (the thread was ready but not running) or the loop's.
+A late tick does not burst to catch up: the periods it missed are skipped and counted, the
+warning is throttled, and the controller gets the true elapsed time. An overrun budget
+(consecutive misses, misses per second, consecutive feedback timeouts) turns overruns into
+a fault.
 
 Phases of a job (job time t; the trajectory's own time starts at t = 0):
 
@@ -57,6 +60,7 @@ from daemon.job_build import BuiltJob
 from daemon.logs import ThrottledWarning, get_logger
 from daemon.recording import Recorder
 from daemon.recording_layout import LogLevel, RecordingStatus
+from daemon.sched_probe import ThreadSchedProbe
 from drivers.base import DriveEvent, DriveEventKind, DriveProtocol, DriveState
 from smdob.errors import BusError
 from smdob.observers import SlidingModeObserver
@@ -170,6 +174,7 @@ class TickLoop:
         """Read by other threads (status); written by the tick."""
         self.watchdog_tick = 0
         """Incremented by every completed tick: the systemd watchdog pings only while it moves."""
+        self._sched_probe = ThreadSchedProbe()
 
     def poll_warnings(self) -> None:
         """Emit the throttled tick warnings (call from a non-tick thread)."""
@@ -343,6 +348,12 @@ class TickLoop:
         t_q3 = t_prev
         spin_rad_s = 0.0
         flt.reset(q1, q2)
+        # The tick thread's schedstat (daemon.sched_probe): CPU time and run-queue wait
+        # per tick, recorded next to the timing so that a miss can be attributed.
+        sched = self._sched_probe
+        sched_ok = recorder is not None and sched.open()
+        cpu_prev_ns = sched.cpu_ns
+        wait_prev_ns = sched.wait_ns
         can_tap = proto.frame_tap if isinstance(proto.frame_tap, _CanTap) else None
         try:
             while True:
@@ -584,6 +595,14 @@ class TickLoop:
                     slot[lay.COMPUTE_US] = compute * 1e6
                     slot[lay.SLACK_US] = (period - late - (mono_end - mono_sync)) * 1e6
                     slot[lay.OVERRUNS] = missed
+                    if sched_ok and sched.sample():
+                        slot[lay.CPU_US] = (sched.cpu_ns - cpu_prev_ns) * 1e-3
+                        slot[lay.RUN_WAIT_US] = (sched.wait_ns - wait_prev_ns) * 1e-3
+                        cpu_prev_ns = sched.cpu_ns
+                        wait_prev_ns = sched.wait_ns
+                    else:
+                        slot[lay.CPU_US] = math.nan
+                        slot[lay.RUN_WAIT_US] = math.nan
                     recorder.commit_tick()
                 # ---------------------------------------------------------- end?
                 if fault is not None:
@@ -603,6 +622,7 @@ class TickLoop:
             if fault is None:
                 fault = _Fault(FaultKind.INTERNAL, f"{type(exc).__name__}: {exc}")
             fault_tick = k
+        sched.close()
         outcome = JobOutcome(
             JobStatus.COMPLETED,
             ticks=ticks,

@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import gc
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -29,6 +30,7 @@ from daemon.job_build import REST_POSTURE_RAD, build_job
 from daemon.recording import Recorder
 from daemon.recording_layout import RecordingStatus
 from daemon.recording_reader import read_recording
+from daemon.sched_probe import SCHEDSTAT_PATH
 from daemon.tick_loop import RAMP_DOWN_TICKS, FaultKind, JobStatus, Phase, TickLoop
 from drivers.base import DriveEvent, DriveProtocol, DriveState
 from smdob.errors import BusError
@@ -256,6 +258,27 @@ def test_recording_slot_contents(tmp_path: Path) -> None:
     assert t["spin_rad_s"][5] == pytest.approx(62.0)
     assert t["statusword"].shape == (n, 3)
     assert r.status is RecordingStatus.COMPLETED
+
+
+@pytest.mark.skipif(not Path(SCHEDSTAT_PATH).exists(), reason="no per-thread schedstat")
+def test_recording_has_the_tick_threads_cpu_time_and_run_queue_wait(tmp_path: Path) -> None:
+    """Per tick, cpu_us and run_wait_us are the tick thread's schedstat differences: finite,
+    not negative, and together no more than the wall time the job took."""
+    proto = FakeDrives()
+    rec = Recorder(tmp_path / "w.mcap")
+    start = time.monotonic()
+    run(proto, LockstepClock(), 0.05, recorder=rec)
+    wall_us = (time.monotonic() - start) * 1e6
+    timing = read_recording(tmp_path / "w.mcap").timing
+    cpu = timing["cpu_us"]
+    wait = timing["run_wait_us"]
+    assert len(cpu) == proto.ticks
+    assert np.isfinite(cpu).all()
+    assert np.isfinite(wait).all()
+    assert (cpu >= 0.0).all()
+    assert (wait >= 0.0).all()
+    assert cpu.sum() > 0.0  # the loop did run on a CPU
+    assert cpu.sum() + wait.sum() <= wall_us
 
 
 def test_bus_error_on_send_faults_bus_error() -> None:
