@@ -353,7 +353,9 @@ def classify_misses(
     machine or virtual CPU stopped; the tick thread was then neither running nor queued,
     which schedstat cannot see; the bare loop sleeps between deadlines, so up to one
     period of a stall is invisible to it). Each own miss also lists ``bare_held_us``,
-    that overlap.
+    that overlap, and ``own_bare_held_fraction`` gives its distribution as a fraction of
+    the uncovered overrun (near 1: a machine stall that the strict rule missed by less
+    than the bare loop's wake-up gaps; near 0: nothing else was held up).
     """
     overruns = np.asarray(timing["overruns"], dtype=np.float64)
     slack = np.asarray(timing["slack_us"], dtype=np.float64)
@@ -411,6 +413,13 @@ def classify_misses(
                 "bare_held_us": round(held_us, 1),
             }
         )
+    held_fraction = np.asarray(
+        [
+            d["bare_held_us"] / max(1.0, -d["slack_us"] - max(0.0, d["run_wait_us"]))
+            for d in worst_own
+            if math.isfinite(d["bare_held_us"])
+        ]
+    )
     worst_own.sort(key=lambda d: d["slack_us"])
     return {
         "missed_periods": int(overruns[-1]),
@@ -421,6 +430,14 @@ def classify_misses(
         "compute": compute_n,
         "io": io_n,
         "own_examples": worst_own[:5],
+        "own_bare_held_fraction": {
+            "p10": round(float(np.percentile(held_fraction, 10)), 2),
+            "p50": round(float(np.percentile(held_fraction, 50)), 2),
+            "p90": round(float(np.percentile(held_fraction, 90)), 2),
+            "n": len(held_fraction),
+        }
+        if len(held_fraction)
+        else {"n": 0},
         "period_us": period_us,
     }
 
