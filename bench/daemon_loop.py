@@ -213,6 +213,14 @@ def realtime_run(
             "cpu_us": describe(bare_result.cpu_us[inside]),
             "run_wait_us": describe(bare_result.run_wait_us[inside]),
             "periods_charged_over_1ms_cpu": int(np.sum(bare_result.cpu_us[inside] > 1000.0)),
+            # The tick loop's rule applied to the bare loop: a wake-up a period or more
+            # late whose overrun past the next deadline its run-queue wait does not cover.
+            "late_wake_ups_not_covered_by_run_queue_wait": int(
+                np.sum(
+                    (late_total_s >= period)
+                    & (bare_result.run_wait_us[inside] * 1e-6 < late_total_s - period)
+                )
+            ),
         }
         record["lateness_ratio_to_bare"] = {
             k: ratio(ours[k], bare_stats[k]) for k in ("p50", "p99", "p99.9", "max")
