@@ -8,11 +8,16 @@ that a miss is counted, not turned into a fault) runs a hold job of ``--duration
 timing is read back from the recording (``read_recording(...).timing``): wake-up lateness,
 compute, feedback latency (SYNC → last TPDO), slack, as p50/p99/p99.9/max (µs), and the
 missed periods, each late wake-up classified by :func:`_loop_common.classify_misses`
-(machine: the wake-up itself was late; compute / io: the previous tick's own work ran
-past the deadline). In the same invocation a bare absolute-deadline sleep loop
+(machine: the wake-up itself was late; machine_run_queue: the previous tick overran, but
+the tick thread's run-queue wait in that tick covers the overrun; machine_stall: the
+bare loop was held up over the rest of it; compute / io: an overrun none of that
+explains). In the same invocation a bare absolute-deadline sleep loop
 (``bench/bare_loop.py``) runs **concurrently in a separate process** for the same time
 (started at the same instant as the job), so both see the same machine load; the report
-gives the ratio of our p99 lateness to the bare loop's (target ≤ 1.3).
+gives the ratio of our p99 lateness to the bare loop's over the job's own window (target
+≤ 1.3), and applies the same run-queue rule to the bare loop's late wake-ups as a
+control (``late_wake_ups_not_covered_by_run_queue_wait``). The machine's CPU time during
+the job (busy, idle, steal, from ``/proc/stat``) is reported too.
 
 Buses (``--bus``):
 
