@@ -130,6 +130,9 @@ class ArmEmulator:
         self.scheduler = TransmitScheduler(self.timing)
         self.lock = threading.RLock()
         self.realtime = cfg.timing is TimingMode.REALTIME
+        self.wall_clock: Callable[[], float] = time.time
+        """The clock of the bus's receive timestamps, against which a TPDO's age is judged
+        (:meth:`deliver_due`); replaceable in thread-less tests."""
         self.now_s = 0.0
         self.sync_count = 0
         self._sync_arrived_s = 0.0
@@ -332,7 +335,7 @@ class ArmEmulator:
                 return
             if cob in self._sync_cobs:
                 # python-can's receive timestamp (wall clock; 0 when a test made the frame)
-                self._sync_arrived_s = msg.timestamp if msg.timestamp > 0.0 else time.time()
+                self._sync_arrived_s = msg.timestamp if msg.timestamp > 0.0 else self.wall_clock()
             now = self._clock()
             self.stats.record(self.timing.frame_time_s(cob, data), False)
             if self.realtime:
@@ -536,7 +539,7 @@ class ArmEmulator:
                 max_age_s > 0.0
                 and cob in tpdo_cobs
                 and sync_arrived_s > 0.0
-                and time.time() - sync_arrived_s > max_age_s
+                and self.wall_clock() - sync_arrived_s > max_age_s
             ):
                 # Checked just before the hand-on: the SYNC this answers arrived too long
                 # ago (the process was not running). A real drive would have delivered it

@@ -98,7 +98,12 @@ def test_bus_statistics_count_the_contract_tick() -> None:
 
 
 def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> None:
-    cfg = EmulatorConfig(timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0))
+    # The answers to the one SYNC must all be seen, even if the VM holds the emulator's
+    # thread up for more than the default 2 periods between the SYNC and the hand-on
+    # (then they would be dropped as stale, which the tests below check on their own).
+    cfg = EmulatorConfig(
+        timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0), stale_tpdo_periods=0.0
+    )
     channel = "sim_bus-realtime-test"
     ebus = can.Bus(interface="virtual", channel=channel)
     emulator = ArmEmulator(ebus, cfg)
@@ -177,6 +182,8 @@ def test_realtime_tpdo_handed_on_long_after_its_sync_is_dropped() -> None:
     ebus = can.Bus(interface="virtual", channel=channel)
     watch = can.Bus(interface="virtual", channel=channel)
     emulator = ArmEmulator(ebus, cfg)
+    wall_now_s = 1.8e9
+    emulator.wall_clock = lambda: wall_now_s  # the hand-on happens at this wall time
     tpdos = {0x181, 0x182, 0x183}
 
     def received() -> list[int]:
@@ -201,12 +208,12 @@ def test_realtime_tpdo_handed_on_long_after_its_sync_is_dropped() -> None:
                 can.Message(arbitration_id=0x600 + node, data=request, is_extended_id=False)
             )
         emulator.process(can.Message(arbitration_id=0x000, data=[1, 0], is_extended_id=False))
-        sync(time.time())
+        sync(wall_now_s)
         for i in range(1, 40):  # on time: 0.1 ms steps past the SYNC
             emulator.deliver_due(emulator.plant.t_s + i * 1e-4)
         assert sorted(received()) == sorted(tpdos)
         assert emulator.stats.tpdos_lost_to_stalls == 0
-        sync(time.time() - 0.05)  # it arrived 50 ms ago: 50 periods
+        sync(wall_now_s - 0.05)  # it arrived 50 ms ago: 50 periods
         for i in range(1, 40):
             emulator.deliver_due(emulator.plant.t_s + i * 1e-4)
         assert received() == []
