@@ -18,8 +18,9 @@ clock.
 
 :meth:`ThreadSchedProbe.open` must be called on the thread to be measured
 (``/proc/thread-self`` names the caller). :meth:`ThreadSchedProbe.sample` is safe to call
-inside the tick: one ``preadv`` into a preallocated buffer (about 1 µs on this project's
-VM) and a parse that allocates nothing.
+inside the tick: one ``preadv`` into a preallocated buffer and a parse that allocates
+nothing; 1.8–2.0 µs at p50 and under 5 µs at p99 per call on this project's VM
+(``bench/sched_probe_cost.py``).
 """
 
 from __future__ import annotations
