@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import can
 import numpy as np
@@ -97,14 +99,10 @@ def test_bus_statistics_count_the_contract_tick() -> None:
         handle.close()
 
 
-def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> None:
-    # The answers to the one SYNC must all be seen, even if the VM holds the emulator's
-    # thread up for more than the default 2 periods between the SYNC and the hand-on
-    # (then they would be dropped as stale, which the tests below check on their own).
-    cfg = EmulatorConfig(
-        timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0), stale_tpdo_periods=0.0
-    )
-    channel = "sim_bus-realtime-test"
+@contextmanager
+def realtime_rig(cfg: EmulatorConfig, channel: str) -> Iterator[tuple[ArmEmulator, MiniMaster]]:
+    """A started real-time emulator on a private virtual channel and a minimal master
+    that has configured every drive's PDO contract and started them (NMT)."""
     ebus = can.Bus(interface="virtual", channel=channel)
     emulator = ArmEmulator(ebus, cfg)
     m = MiniMaster(can.Bus(interface="virtual", channel=channel))
@@ -113,6 +111,21 @@ def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> Non
         for n in (1, 2, 3):
             m.configure_contract(n)
         m.nmt(o.NmtCommand.START)
+        yield emulator, m
+    finally:
+        emulator.stop()
+        m.close()
+        ebus.shutdown()
+
+
+def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> None:
+    # The answers to the one SYNC must all be seen, even if the VM holds the emulator's
+    # thread up for more than the default 2 periods between the SYNC and the hand-on
+    # (then they would be dropped as stale, which the tests below check on their own).
+    cfg = EmulatorConfig(
+        timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0), stale_tpdo_periods=0.0
+    )
+    with realtime_rig(cfg, "sim_bus-realtime-test") as (emulator, m):
         t0 = emulator.truth()
         time.sleep(0.2)
         t1 = emulator.truth()
@@ -128,10 +141,6 @@ def test_realtime_plant_runs_without_sync_and_replies_in_priority_order() -> Non
                 got.append(data[0])
         assert got == [0x181, 0x182, 0x183]
         assert emulator.errors == []
-    finally:
-        emulator.stop()
-        m.close()
-        ebus.shutdown()
 
 
 def test_realtime_backlog_of_syncs_is_answered_once() -> None:
@@ -142,16 +151,8 @@ def test_realtime_backlog_of_syncs_is_answered_once() -> None:
     cfg = EmulatorConfig(
         timing=TimingMode.REALTIME, qd0_rad_s=(0.0, 0.0, 0.0), stale_tpdo_periods=0.0
     )
-    channel = "sim_bus-backlog-test"
-    ebus = can.Bus(interface="virtual", channel=channel)
-    emulator = ArmEmulator(ebus, cfg)
-    m = MiniMaster(can.Bus(interface="virtual", channel=channel))
     tpdos = (0x181, 0x182, 0x183)
-    try:
-        emulator.start()
-        for n in (1, 2, 3):
-            m.configure_contract(n)
-        m.nmt(o.NmtCommand.START)
+    with realtime_rig(cfg, "sim_bus-backlog-test") as (emulator, m):
         stall = StallEmulator(at_s=0.0, duration_s=0.4)
         emulator.faults.add(stall)
         end = time.monotonic() + 5.0
@@ -167,10 +168,6 @@ def test_realtime_backlog_of_syncs_is_answered_once() -> None:
         assert sorted(got) == sorted(tpdos)  # one answer per drive
         assert emulator.stats.syncs_unanswered == 4
         assert emulator.errors == []
-    finally:
-        emulator.stop()
-        m.close()
-        ebus.shutdown()
 
 
 def test_realtime_tpdo_handed_on_long_after_its_sync_is_dropped() -> None:
