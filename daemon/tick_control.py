@@ -10,8 +10,9 @@ extrapolated over dt for the controller (:class:`JointFeedback`). Link 3's speed
 differenced over measured samples only (:class:`SpinSpeed`).
 
 Then, by phase (:class:`~daemon.tick_phases.JobPhases`): in spin-up only the velocity filter
-runs (zero torque); at the first tick after it every state is re-initialised from the
-measurement (:meth:`smdob.control_step.ControlStep.reset`) and torque starts; from then on
+runs (zero torque); at the first tick after it whose feedback is complete (never from an
+extrapolated position) every state is re-initialised from the measurement
+(:meth:`smdob.control_step.ControlStep.reset`) and torque starts; from then on
 :meth:`~smdob.control_step.ControlStep.update` (eq. (4), the observer, the limits).
 
 The protocol's joint indices come from the site: the controller's joints 1–2 are the site's
@@ -181,7 +182,10 @@ class ControlStage:
         state.q1 = q1
         state.q2 = q2
         phases = self._phases
-        if state.k < phases.n_spin:
+        if state.k < phases.n_spin or not (phases.torque_on or state.complete):
+            # Spin-up; or its end with incomplete feedback: torque starts at the first
+            # tick after it whose feedback is complete, so that the control step is
+            # re-initialised from a measurement, never from an extrapolation.
             flt.update(q1, q2, dt, fresh1, fresh2, lag1, lag2)
             state.u1 = state.u2 = 0.0
             return _DEGRADED

@@ -201,6 +201,44 @@ def test_missed_periods_skipped_and_counted_with_true_elapsed_time(tmp_path: Pat
     assert len(k) == proto.ticks  # one loop iteration per SYNC, no catch-up burst
 
 
+class MovingDrives(FakeDrives):
+    """Joint 1 moves at ``speed_rad_s``: one period's worth at every tick with complete
+    feedback, as the lockstep emulator's plant steps one period per SYNC (so it does not
+    move while the master is held up)."""
+
+    def __init__(self, speed_rad_s: float) -> None:
+        super().__init__()
+        self.speed_rad_s = speed_rad_s
+
+    def collect_feedback(self, deadline_s: float) -> bool:
+        complete = super().collect_feedback(deadline_s)
+        if complete:
+            self.positions_rad[0] += self.speed_rad_s * 0.001
+        return complete
+
+
+def test_torque_starts_from_a_measurement_after_a_late_end_of_spin_up(tmp_path: Path) -> None:
+    """The first tick after spin-up wakes 15 periods late and its feedback is missing: its
+    position is an extrapolation over the whole gap. Torque must not start from it (the
+    controller and the velocity filter would be re-initialised from a position that was
+    never measured, and the next sample differenced against it: a velocity spike, seen as
+    a velocity-limit fault in real time on a loaded machine); it starts at the next tick,
+    from that tick's measurement, and the estimate stays near the true speed."""
+    speed = 2.0
+    proto = MovingDrives(speed)
+    first_torque = 10  # spin_up_s = 0.01 at 1 kHz; the fakes count ticks from 1
+    proto.incomplete_at = frozenset({first_torque + 1})
+    proto.record_torque = True
+    rec = Recorder(tmp_path / "late.mcap")
+    _, out = run(proto, LateClock({first_torque + 1: 0.0155}), recorder=rec)
+    assert out.status is JobStatus.COMPLETED, out  # type: ignore[attr-defined]
+    assert out.missed_deadlines == 15  # type: ignore[attr-defined]
+    assert proto.sent_torque_1[first_torque] == 0.0  # the extrapolated tick: no torque yet
+    assert proto.sent_torque_1[first_torque + 1] != 0.0  # torque from the next one
+    qd = read_recording(tmp_path / "late.mcap").ticks["qd"][:, 0]
+    assert np.max(np.abs(qd[first_torque:] - speed)) < 0.5 * speed, qd[first_torque:][:5]
+
+
 def test_overrun_budget_fault_and_safe_state_on_every_step() -> None:
     """Four late ticks in a row exceed max_consecutive_misses = 3: OVERRUN_BUDGET; the safe
     state tries every step although disable fails."""
