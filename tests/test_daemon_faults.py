@@ -370,9 +370,18 @@ RT_RATE_HZ = 200.0
 machine."""
 
 
-STALL_BUDGET_PER_S = 50
 STALL_AT_S = 0.1
 """Job time of the tick whose update phase the stall hook holds up."""
+OUT_OF_THE_WAY = 1_000_000
+"""A budget no run reaches: for the rule a test is not about."""
+OVER_BUDGET_PER_S = 100
+"""The per-second budget of the over-budget test: 100 of the 200 periods in a second.
+
+On a loaded 2-core machine the process misses periods by itself (a wake-up or a TPDO held
+up by the scheduler or the VM; seen: 55 in one second beside a CPU hog at load 5-10). For
+the machine alone to exceed this budget before the injected stall, the process would have
+to be held up for half a second within the first 0.2 s of the job; the lockstep tests do
+not tolerate such a stall either (``LOCKSTEP_FEEDBACK_TIMEOUT_S``)."""
 
 
 def _stalled_tick(t_s: np.ndarray) -> int:
@@ -384,20 +393,23 @@ def _stalled_tick(t_s: np.ndarray) -> int:
     return int(np.argmax(t_s >= STALL_AT_S))
 
 
-def _stalled_run(bus_kind: str, tmp_path: Path, stall_periods: int) -> tuple[FaultRun, int]:
+def _stalled_run(
+    bus_kind: str, tmp_path: Path, stall_periods: int, max_misses_per_s: int
+) -> tuple[FaultRun, int]:
     site = make_site(bus_kind, clock=TickClock.REALTIME, rate_hz=RT_RATE_HZ)
-    # In real time, a loaded 2-core machine (or user-mode-linux, whose system calls cost
-    # 8-15 µs) delays some wake-ups and TPDOs by itself: seen were 17 extra missed periods
-    # in 1 s at load 4.6, and 4 consecutive late ticks under UML. The budgets leave room
-    # for that noise, so only the injected stall decides the outcome: 6 periods stay well
-    # inside 50 per second, 80 periods exceed it.
+    # Only the per-second budget is in play (``max_misses_per_s``): the rule of
+    # consecutive late ticks and the feedback-timeout budget are out of the way (both are
+    # tested exactly, in simulated time, in tests/test_tick_loop.py). A loaded machine
+    # (or user-mode-linux, whose system calls cost 8-15 µs) delays wake-ups and TPDOs by
+    # itself, and a tick that wakes late gives up on its feedback: those must not decide
+    # the outcome.
     site = dataclasses.replace(
         site,
         overrun=dataclasses.replace(
             site.overrun,
-            max_feedback_timeouts=50,
-            max_misses_per_s=STALL_BUDGET_PER_S,
-            max_consecutive_misses=20,
+            max_feedback_timeouts=OUT_OF_THE_WAY,
+            max_misses_per_s=max_misses_per_s,
+            max_consecutive_misses=OUT_OF_THE_WAY,
         ),
     )
     period = site.tick.period_s
@@ -445,10 +457,11 @@ clock in tests/test_tick_loop.py. The loop's timing code does not depend on the 
 
 @pytest.mark.parametrize("bus", REALTIME_BUSES)
 def test_stall_skipped_and_counted(bus: str, tmp_path: Path) -> None:
-    """A 6-period stall within the budget: the periods are skipped (the sample index jumps,
-    no burst of catch-up ticks), counted, and the controller gets the true elapsed time;
-    the job completes."""
-    result, periods = _stalled_run(bus, tmp_path, 6)
+    """A 6-period stall: the periods are skipped (the sample index jumps, no burst of
+    catch-up ticks), counted, and the controller gets the true elapsed time; the job
+    completes. The budget is out of the way here: whether a count is within it is decided
+    exactly in tests/test_tick_loop.py, and over it in the next test."""
+    result, periods = _stalled_run(bus, tmp_path, 6, OUT_OF_THE_WAY)
     out = result.outcome
     assert out.status is JobStatus.COMPLETED, out
     ticks = result.recording.ticks["tick"]
@@ -459,7 +472,8 @@ def test_stall_skipped_and_counted(bus: str, tmp_path: Path) -> None:
     # `periods` periods late, so at least periods - 1 periods are skipped
     assert gaps[jump] >= periods
     assert out.missed_deadlines >= periods - 1
-    assert out.missed_deadlines == int(np.sum(gaps - 1))  # every skipped period counted
+    # every skipped period counted, a late first tick's (sample index > 0) included
+    assert out.missed_deadlines == int(ticks[0]) + int(np.sum(gaps - 1))
     # The true elapsed time, not one period: tick k's own wake-up lateness (up to a period
     # on a loaded machine) shortens the measured interval, hence periods - 1.
     assert t[jump + 1] - t[jump] >= (periods - 1) / RT_RATE_HZ
@@ -468,16 +482,18 @@ def test_stall_skipped_and_counted(bus: str, tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("bus", REALTIME_BUSES)
 def test_stall_over_budget(bus: str, tmp_path: Path) -> None:
-    """An 80-period stall (budget: 50 missed periods per second): OVERRUN_BUDGET at the first
-    tick after the stall, zero torque from the next SYNC."""
-    result, periods = _stalled_run(bus, tmp_path, 80)
+    """A 150-period stall (budget: 100 missed periods per second): OVERRUN_BUDGET at the
+    first tick after the stall, zero torque from the next SYNC."""
+    result, periods = _stalled_run(bus, tmp_path, 150, OVER_BUDGET_PER_S)
     out = result.outcome
     assert out.status is JobStatus.FAULTED, out
     assert out.fault is FaultKind.OVERRUN_BUDGET
-    assert "missed periods within 1 s" in out.reason
+    assert "missed periods within 1 s (budget 100)" in out.reason
     ticks = result.recording.ticks["tick"]
     assert ticks[-1] == out.fault_tick
-    assert ticks[-1] - ticks[-2] >= periods  # detected at the first tick after the stall
+    # detected at the first tick after the stall
+    assert _stalled_tick(result.recording.ticks["t_s"]) == len(ticks) - 2
+    assert ticks[-1] - ticks[-2] >= periods
     assert out.missed_deadlines >= periods - 1
     assert result.recording.status is RecordingStatus.FAULTED
     assert result.recording.ticks["u"][-1].tolist() == [0.0, 0.0]

@@ -252,6 +252,36 @@ def test_overrun_budget_fault_and_safe_state_on_every_step() -> None:
     assert loop.phase is Phase.DONE
 
 
+def _late_every_200(first: int, count: int, late_s: float) -> dict[int, float]:
+    """Wake-ups ``late_s`` late at every 200th loop iteration from ``first`` on (never two
+    in a row: the consecutive budget stays out of it)."""
+    return {first + 200 * i: late_s for i in range(count)}
+
+
+def test_missed_periods_within_the_per_second_budget_complete_in_every_window() -> None:
+    """20 missed periods (the budget, max_misses_per_s) in the first second of ticks and 20
+    in the next: the count starts again with each one-second window, the job completes."""
+    proto = FakeDrives()
+    late = _late_every_200(100, 4, 0.0055) | _late_every_200(1150, 4, 0.0055)
+    _, out = run(proto, LateClock(late), 2.0)
+    assert out.status is JobStatus.COMPLETED, out  # type: ignore[attr-defined]
+    assert out.missed_deadlines == 40  # type: ignore[attr-defined]
+
+
+def test_missed_periods_over_the_per_second_budget_fault_at_the_tick_that_crosses_it() -> None:
+    """Five wake-ups 5 periods late within one second: the fifth takes the window's count
+    to 25 > 20 and faults OVERRUN_BUDGET at that tick."""
+    proto = FakeDrives()
+    loop, out = run(proto, LateClock(_late_every_200(100, 5, 0.0055)), 2.0)
+    assert out.status is JobStatus.FAULTED, out  # type: ignore[attr-defined]
+    assert out.fault is FaultKind.OVERRUN_BUDGET  # type: ignore[attr-defined]
+    assert out.reason == "25 missed periods within 1 s (budget 20)"  # type: ignore[attr-defined]
+    assert out.missed_deadlines == 25  # type: ignore[attr-defined]
+    assert out.fault_tick == 900 - 1 + 25  # type: ignore[attr-defined]
+    assert proto.ticks == 900  # the fault's tick is the last one
+    assert loop.phase is Phase.DONE
+
+
 def test_throttled_warning_counts() -> None:
     proto = FakeDrives()
     proto.incomplete_at = frozenset({40, 41, 60})
