@@ -9,19 +9,24 @@ the tests). Every run's failures are collected by test id.
     python bench/flaky_under_load.py [--runs 50] [--hogs 1] [--json] [-- PYTEST ARGS...]
 
 Reported: runs, runs that failed, failures per test (with the first line of the reason),
-the wall time per run (median, p90, max) and the load average at the start and the end.
-Exit 0 only when no run failed.
+the wall time per run (median, p90, max), the load average at the start and the end, and
+what the machine itself stalled meanwhile: a canary process beside the runs wakes every
+millisecond and notes its gaps (the longest, and how many exceeded 20, 50, 100 and
+250 ms). Each run's result is also written to stderr as it ends, so that a batch cut short
+still shows how far it got. Exit 0 only when no run failed.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import os
 import re
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from collections import Counter
 from pathlib import Path
@@ -40,6 +45,27 @@ TIMING_TESTS: tuple[str, ...] = (
 """The host suite's files whose tests run real ticks on the wall clock."""
 
 _FAILED = re.compile(r"^(FAILED|ERROR) (\S+)(?: - (.*))?$")
+
+
+STALL_THRESHOLDS_MS = (20, 50, 100, 250)
+
+CANARY = """
+import json, os, sys, time
+stop, thresholds = sys.argv[1], [float(v) for v in sys.argv[2:]]
+counts, longest, last = [0] * len(thresholds), 0.0, time.monotonic()
+while not os.path.exists(stop):
+    time.sleep(0.001)
+    now = time.monotonic()
+    gap_ms = (now - last) * 1e3
+    last = now
+    longest = max(longest, gap_ms)
+    for i, limit in enumerate(thresholds):
+        if gap_ms > limit:
+            counts[i] += 1
+print(json.dumps({"longest_ms": round(longest, 1), "over_ms": dict(zip(sys.argv[2:], counts))}))
+"""
+"""A process of its own that sleeps 1 ms at a time: its gaps beyond that are the
+machine's stalls (a full run queue, the VM's steal), which hold up the tests too."""
 
 
 def _hog() -> None:  # pragma: no cover (a child process that only burns CPU)
@@ -77,6 +103,12 @@ def main() -> int:
     hogs = [multiprocessing.Process(target=_hog, daemon=True) for _ in range(args.hogs)]
     for hog in hogs:
         hog.start()
+    stop_file = Path(tempfile.mkdtemp(prefix="flaky-canary-")) / "stop"
+    canary = subprocess.Popen(
+        [sys.executable, "-c", CANARY, str(stop_file), *map(str, STALL_THRESHOLDS_MS)],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     load_start = os.getloadavg()
     failures: Counter[str] = Counter()
     reasons: dict[str, str] = {}
@@ -104,11 +136,19 @@ def main() -> int:
                 if not found:
                     failures[f"(run {run}: exit {proc.returncode})"] += 1
                     reasons.setdefault(f"(run {run}: exit {proc.returncode})", proc.stdout[-300:])
-            if not args.json:
-                print(f"\rrun {run + 1}/{args.runs}: {failed_runs} failed", end="", flush=True)
+            print(
+                f"run {run + 1}/{args.runs}: exit {proc.returncode}, {passed_per_run[-1]} passed,"
+                f" {wall_s[-1]:.0f} s; {failed_runs} runs failed so far",
+                file=sys.stderr,
+                flush=True,
+            )
     finally:
         for hog in hogs:
             hog.kill()
+        stop_file.touch()
+        canary_out, _ = canary.communicate(timeout=30.0)
+        stop_file.unlink()
+        stop_file.parent.rmdir()
     result = {
         "measurement": "timing tests beside a CPU hog",
         "runs": args.runs,
@@ -124,10 +164,9 @@ def main() -> int:
         },
         "load_average_start": load_start,
         "load_average_end": os.getloadavg(),
+        "machine_stalls_beside": json.loads(canary_out),
         "machine": machine(),
     }
-    if not args.json:
-        print()
     emit(result, args.json)
     return 0 if failed_runs == 0 else 1
 
