@@ -6,7 +6,13 @@ are run ``--runs`` times, each run a fresh ``pytest`` process, while ``--hogs`` 
 spin on the CPU for the whole time (on a 2-core machine one hog takes a whole core from
 the tests). Every run's failures are collected by test id.
 
-    python bench/flaky_under_load.py [--runs 50] [--hogs 1] [--json] [-- PYTEST ARGS...]
+    python bench/flaky_under_load.py [--runs 50] [--hogs 1] [--freeze-ms 0] [--json]
+                                     [-- PYTEST ARGS...]
+
+``--freeze-ms MAX`` also holds every run's processes up at random, as a loaded VM does
+(SIGSTOP, then SIGCONT after up to MAX ms, exponentially distributed with a third of MAX as
+mean, every 0-0.4 s): stalls of the whole machine as the tests see them, without the CPU
+load of more hogs.
 
 Reported: runs, runs that failed, failures per test (with the first line of the reason),
 the wall time per run (median, p90, max), the load average at the start and the end, and
@@ -19,14 +25,18 @@ still shows how far it got. Exit 0 only when no run failed.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import multiprocessing
 import os
+import random
 import re
+import signal
 import statistics
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from collections import Counter
 from pathlib import Path
@@ -68,6 +78,43 @@ print(json.dumps({"longest_ms": round(longest, 1), "over_ms": dict(zip(sys.argv[
 machine's stalls (a full run queue, the VM's steal), which hold up the tests too."""
 
 
+def _run_frozen(command: list[str], env: dict[str, str], freeze_ms: float) -> tuple[int, str]:
+    """Run ``command`` (its exit code and output), holding its process group up at random
+    (module docstring) when ``freeze_ms`` > 0."""
+    with subprocess.Popen(
+        command,
+        cwd=REPOSITORY_ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    ) as proc:
+        freezer = None
+        if freeze_ms > 0.0:
+            freezer = threading.Thread(target=_freeze, args=(proc, freeze_ms), daemon=True)
+            freezer.start()
+        out, _ = proc.communicate()
+        if freezer is not None:
+            freezer.join()
+        return proc.returncode, out
+
+
+def _freeze(proc: subprocess.Popen[str], freeze_ms: float) -> None:
+    rng = random.Random(proc.pid)  # noqa: S311 (when to stall a test, not a secret)
+    while proc.poll() is None:
+        time.sleep(rng.uniform(0.0, 0.4))
+        held_s = min(rng.expovariate(3.0 / freeze_ms), freeze_ms) / 1000.0
+        try:
+            os.killpg(proc.pid, signal.SIGSTOP)
+            time.sleep(held_s)
+        except ProcessLookupError:
+            return
+        finally:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGCONT)
+
+
 def _hog() -> None:  # pragma: no cover (a child process that only burns CPU)
     while True:
         pass
@@ -83,6 +130,12 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=50, help="pytest runs (default: 50)")
     parser.add_argument("--hogs", type=int, default=1, help="busy processes (default: 1)")
+    parser.add_argument(
+        "--freeze-ms",
+        type=float,
+        default=0.0,
+        help="also hold each run up at random for up to this many ms (default: 0, off)",
+    )
     parser.add_argument("--json", action="store_true", help="print the figures as JSON")
     parser.add_argument("pytest_args", nargs="*", help="instead of the timing tests")
     args = parser.parse_args()
@@ -118,26 +171,24 @@ def main() -> int:
     try:
         for run in range(args.runs):
             t0 = time.monotonic()
-            proc = subprocess.run(
-                command, cwd=REPOSITORY_ROOT, env=env, capture_output=True, text=True, check=False
-            )
+            returncode, stdout = _run_frozen(command, env, args.freeze_ms)
             wall_s.append(time.monotonic() - t0)
-            passed = re.search(r"(\d+) passed", proc.stdout)
+            passed = re.search(r"(\d+) passed", stdout)
             passed_per_run.append(int(passed.group(1)) if passed else 0)
-            if proc.returncode != 0:
+            if returncode != 0:
                 failed_runs += 1
                 found = False
-                for line in proc.stdout.splitlines():
+                for line in stdout.splitlines():
                     m = _FAILED.match(line)
                     if m:
                         found = True
                         failures[m.group(2)] += 1
                         reasons.setdefault(m.group(2), (m.group(3) or "")[:400])
                 if not found:
-                    failures[f"(run {run}: exit {proc.returncode})"] += 1
-                    reasons.setdefault(f"(run {run}: exit {proc.returncode})", proc.stdout[-300:])
+                    failures[f"(run {run}: exit {returncode})"] += 1
+                    reasons.setdefault(f"(run {run}: exit {returncode})", stdout[-300:])
             print(
-                f"run {run + 1}/{args.runs}: exit {proc.returncode}, {passed_per_run[-1]} passed,"
+                f"run {run + 1}/{args.runs}: exit {returncode}, {passed_per_run[-1]} passed,"
                 f" {wall_s[-1]:.0f} s; {failed_runs} runs failed so far",
                 file=sys.stderr,
                 flush=True,
@@ -153,6 +204,7 @@ def main() -> int:
         "measurement": "timing tests beside a CPU hog",
         "runs": args.runs,
         "hogs": args.hogs,
+        "freeze_ms": args.freeze_ms,
         "selection": selection,
         "tests_passed_per_run": sorted(set(passed_per_run)),
         "failed_runs": failed_runs,
