@@ -19,7 +19,8 @@ the wall time per run (median, p90, max), the load average at the start and the 
 what the machine itself stalled meanwhile: a canary process beside the runs wakes every
 millisecond and notes its gaps (the longest, and how many exceeded 20, 50, 100 and
 250 ms). Each run's result is also written to stderr as it ends, so that a batch cut short
-still shows how far it got. Exit 0 only when no run failed.
+still shows how far it got; SIGINT or SIGTERM ends the batch with the figures of the runs done.
+Exit 0 only when no run failed.
 """
 
 from __future__ import annotations
@@ -94,7 +95,11 @@ def _run_frozen(command: list[str], env: dict[str, str], freeze_ms: float) -> tu
         if freeze_ms > 0.0:
             freezer = threading.Thread(target=_freeze, args=(proc, freeze_ms), daemon=True)
             freezer.start()
-        out, _ = proc.communicate()
+        try:
+            out, _ = proc.communicate()
+        except BaseException:
+            os.killpg(proc.pid, signal.SIGKILL)
+            raise
         if freezer is not None:
             freezer.join()
         return proc.returncode, out
@@ -168,6 +173,10 @@ def main() -> int:
     failed_runs = 0
     wall_s: list[float] = []
     passed_per_run: list[int] = []
+    interrupted = False
+    # also when started in the background, where a shell leaves SIGINT ignored
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     try:
         for run in range(args.runs):
             t0 = time.monotonic()
@@ -193,6 +202,8 @@ def main() -> int:
                 file=sys.stderr,
                 flush=True,
             )
+    except KeyboardInterrupt:  # SIGINT, SIGTERM: report the runs done (the one under way is lost)
+        interrupted = True
     finally:
         for hog in hogs:
             hog.kill()
@@ -202,7 +213,9 @@ def main() -> int:
         stop_file.parent.rmdir()
     result = {
         "measurement": "timing tests beside a CPU hog",
-        "runs": args.runs,
+        "runs": len(wall_s),
+        "runs_asked": args.runs,
+        "interrupted": interrupted,
         "hogs": args.hogs,
         "freeze_ms": args.freeze_ms,
         "selection": selection,
@@ -213,7 +226,9 @@ def main() -> int:
             "median": statistics.median(wall_s),
             "p90": _percentile(wall_s, 0.9),
             "max": max(wall_s),
-        },
+        }
+        if wall_s
+        else {},
         "load_average_start": load_start,
         "load_average_end": os.getloadavg(),
         "machine_stalls_beside": json.loads(canary_out),
