@@ -151,11 +151,13 @@ def test_ready_status_and_pings_stop_while_the_idle_loop_is_stalled(
         wait_pings_after(sock, notifier, time.monotonic())  # idle progress keeps them going
         gate.clear()  # stall the tick thread at its next idle iteration
         assert held.wait(20.0)
+        progress_held = h.service.idle_progress
         assert_pings_stop(sock, notifier, held_s[0])
+        assert h.service.idle_progress == progress_held  # the tick thread was held all along
         resumed_s = time.monotonic()
         gate.set()
         wait_pings_after(sock, notifier, resumed_s)  # resumed with the loop
-        assert h.service.idle_progress > 0
+        assert h.service.idle_progress > progress_held
 
 
 def test_status_lines_name_the_running_job_and_stopping_is_sent(
