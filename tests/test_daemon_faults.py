@@ -55,6 +55,8 @@ from sim_bus.faults import (
     StopHeartbeat,
     Window,
 )
+from smdob_hil.co_schedule import shared_cpu
+from smdob_hil.embedded import lockstep_emulator_thread
 
 BUSES = [
     pytest.param("virtual", id="virtual"),
@@ -397,20 +399,23 @@ def _stalled_run(
     bus_kind: str, tmp_path: Path, stall_periods: int, max_misses_per_s: int
 ) -> tuple[FaultRun, int]:
     site = make_site(bus_kind, clock=TickClock.REALTIME, rate_hz=RT_RATE_HZ)
-    # Only the per-second budget is in play (``max_misses_per_s``): the rule of
-    # consecutive late ticks and the feedback-timeout budget are out of the way (both are
-    # tested exactly, in simulated time, in tests/test_tick_loop.py). A loaded machine
-    # (or user-mode-linux, whose system calls cost 8-15 µs) delays wake-ups and TPDOs by
-    # itself, and a tick that wakes late gives up on its feedback: those must not decide
-    # the outcome.
-    site = dataclasses.replace(
+    # Only the per-second budget is in play (``max_misses_per_s``), and only in the stalled
+    # job: the rule of consecutive late ticks and the feedback-timeout budget are out of
+    # the way (both are tested exactly, in simulated time, in tests/test_tick_loop.py), and
+    # every budget is in the job after it. A loaded machine (or user-mode-linux, whose
+    # system calls cost 8-15 µs) delays wake-ups and TPDOs by itself, and a tick that wakes
+    # late gives up on its feedback: those must not decide the outcome.
+    free = dataclasses.replace(
         site,
         overrun=dataclasses.replace(
             site.overrun,
             max_feedback_timeouts=OUT_OF_THE_WAY,
-            max_misses_per_s=max_misses_per_s,
+            max_misses_per_s=OUT_OF_THE_WAY,
             max_consecutive_misses=OUT_OF_THE_WAY,
         ),
+    )
+    site = dataclasses.replace(
+        free, overrun=dataclasses.replace(free.overrun, max_misses_per_s=max_misses_per_s)
     )
     period = site.tick.period_s
     spin_up = 0.1
@@ -423,8 +428,15 @@ def _stalled_run(
     # saturated ones, so that a stall the machine adds by itself during the transient
     # (seen: 38 ms) does not throw the arm (the lockstep plant does not move while the
     # master is held up, the master's clock does) into a velocity-limit fault.
-    with rig(bus_kind, tmp_path, site) as arm:
+    # The tick and the lockstep emulator's threads on one CPU, as the daemon runs every job
+    # of a session with an in-process emulator (smdob_hil.co_schedule): a loaded CPU then
+    # holds both up, not the emulator alone, which would fall behind the real-time master.
+    with (
+        rig(bus_kind, tmp_path, site) as arm,
+        shared_cpu(lockstep_emulator_thread(arm.sess.emulator)),
+    ):
         result = run(arm, step_job(site, 0.4, amplitude_rad=0.2), wrap=wrap, spin_up_s=spin_up)
+        arm.sess.drives.loop.site = free  # read at each job's start
         assert_second_job_completes_rt(arm, spin_up)
     assert stall.done
     return result, stall_periods
