@@ -3,12 +3,15 @@
 Thread-less, in one process, the emulator in real-time mode (three operational drives,
 TPDO1 on every SYNC), paced at 1 kHz by a busy wait:
 
-* ``answer``: :meth:`ArmEmulator.process` of one SYNC (the remainder of the integration,
-  the drives' timers, sampling and packing, the TPDOs queued in the bus timing model);
-* ``remainder``: the plant's part of it alone, the RK4 substeps over what is left after
-  the pre-advance poll (:data:`sim_bus.emulator.PRE_ADVANCE_LEAD` of a period);
-* ``pre_advance``: the poll that much before the SYNC, off the receive path (the rest of
-  the period's integration, and the timers);
+* ``answer``: from the SYNC's (simulated) receipt to its three TPDOs queued in the bus
+  timing model, as the emulator logs it (:attr:`ArmEmulator.answers`): the TPDOs packed
+  from the sample the drives took at the pre-advance;
+* ``sync_handling``: the whole :meth:`ArmEmulator.process` of the SYNC, the answer and
+  what follows it (the plant brought to the receipt, the drives' timers, the RPDOs
+  latched, the limits checked);
+* ``pre_advance``: :meth:`ArmEmulator.pre_advance`, :data:`sim_bus.emulator.PRE_ADVANCE_LEAD`
+  of a period before the SYNC, off the receive path (the period's integration up to the
+  SYNC's instant, the drives' samples there, their timers);
 * ``plant_1ms``: ``ArmPlant.advance`` over a whole 1 ms period (4 substeps), which was on
   the answer path before the answer came first.
 
@@ -42,6 +45,7 @@ from collections.abc import Callable
 import can
 
 from drivers.cia402 import objects as o
+from sim_bus.answer_timing import AnswerTimes
 from sim_bus.config import EmulatorConfig, TimingMode
 from sim_bus.emulator import PRE_ADVANCE_LEAD, ArmEmulator
 from sim_bus.plant import ArmPlant
@@ -73,7 +77,7 @@ def answer_path(ticks: int) -> dict[str, object]:
     sink = can.Bus(interface="virtual", channel=channel)
     emu = ArmEmulator(ebus, EmulatorConfig(timing=TimingMode.REALTIME))
     sync = can.Message(arbitration_id=o.COB_SYNC, data=b"\x01", is_extended_id=False)
-    answer: list[int] = []
+    handling: list[int] = []
     pre: list[int] = []
     clock = time.perf_counter_ns
     try:
@@ -86,12 +90,12 @@ def answer_path(ticks: int) -> dict[str, object]:
         gc.freeze()
         next_s = time.perf_counter() + PERIOD_S
         for k in range(ticks + 200):
+            if k == 200:
+                emu.answers = AnswerTimes()  # from here on
             _busy_until(next_s - PRE_ADVANCE_LEAD * PERIOD_S)
             t0 = clock()
-            now = emu._clock()
-            emu._advance_to(now)
-            emu._poll(now)
-            emu._flush(now)
+            with emu.lock:
+                emu.pre_advance(emu._clock())
             t1 = clock()
             _busy_until(next_s)
             sync.timestamp = time.time()
@@ -103,30 +107,32 @@ def answer_path(ticks: int) -> dict[str, object]:
                 pass
             if k >= 200:
                 pre.append(t1 - t0)
-                answer.append(t3 - t2)
+                handling.append(t3 - t2)
             next_s += PERIOD_S
+        answers = emu.answers.summary_us()
+        sampled_late = emu.stats.syncs_sampled_late
     finally:
         gc.unfreeze()
         sink.shutdown()
         ebus.shutdown()
     plant = ArmPlant()
-    remainder: list[int] = []
     whole: list[int] = []
     for k in range(ticks):
         tau1 = 0.2 * math.sin(0.01 * k)
         t0 = clock()
-        plant.advance(PRE_ADVANCE_LEAD * PERIOD_S, tau1, 0.05, 0.001, min_substeps=1)
-        t1 = clock()
         plant.advance(PERIOD_S, tau1, 0.05, 0.001)
-        t2 = clock()
-        remainder.append(t1 - t0)
-        whole.append(t2 - t1)
+        whole.append(clock() - t0)
     return {
         "bench": "emulator_answer",
         "measure": "answer_path",
-        "answer": _describe(answer),
+        "answer": {
+            "p50_us": answers["answer_p50_us"],
+            "p99_us": answers["answer_p99_us"],
+            "n": answers["answers"],
+        },
+        "syncs_sampled_late": float(sampled_late),
+        "sync_handling": _describe(handling),
         "pre_advance": _describe(pre),
-        "remainder": _describe(remainder),
         "plant_1ms_4_substeps": _describe(whole),
         "python": platform.python_version(),
     }

@@ -64,6 +64,9 @@ class BusStatistics:
     frames_dropped: int = 0
     syncs_unanswered: int = 0
     """SYNCs found in a backlog behind a newer SYNC and not answered (real-time mode)."""
+    syncs_sampled_late: int = 0
+    """SYNCs answered from a sample taken at their receipt, because they arrived too far
+    from the instant the drives had sampled the plant for (real time)."""
     tpdos_lost_to_stalls: int = 0
     """TPDOs not delivered because the emulator would have handed them on more than
     ``stale_tpdo_periods`` after their SYNC arrived (real time)."""
@@ -125,6 +128,7 @@ class BusStatistics:
             "frames_tx": float(self.frames_tx),
             "frames_dropped": float(self.frames_dropped),
             "syncs_unanswered": float(self.syncs_unanswered),
+            "syncs_sampled_late": float(self.syncs_sampled_late),
             "tpdos_lost_to_stalls": float(self.tpdos_lost_to_stalls),
             "ticks": float(self.ticks),
             "load": self.load,

@@ -482,10 +482,12 @@ class EmulatedDrive:
             self._communication_recovered()
 
     def on_sync(self, now_s: float, plant: ArmPlant, counter: int = 0) -> None:
-        """SYNC: latch the RPDO, sample the encoder, check limits, send TPDO1.
+        """Lockstep SYNC: latch the RPDO, sample the encoder, check limits, send TPDO1.
 
         ``counter``: the SYNC's counter byte (0: none). With 0x2011 = 1 and 0x1019 set, its
         three low bits go into statusword bits 14, 15 and 8 of the TPDO1 that answers it.
+        In real time the emulator answers first instead (:meth:`answer_sync`, then
+        :meth:`latch_sync`). Tick-safe.
         """
         self.now_s = now_s
         if self.nmt is not o.NmtState.OPERATIONAL:
@@ -496,6 +498,38 @@ class EmulatedDrive:
             self.pending_rpdo = None
             self._apply_rpdo(pending)
         self.sample(plant)
+        self._send_tpdo(counter)
+
+    def answer_sync(self, counter: int = 0) -> None:
+        """Real time: send the TPDO1 that answers a SYNC, packed now from the encoder values
+        :meth:`read_actuals` took for the SYNC's instant (the emulator samples the plant
+        there before the SYNC arrives) and the statusword as it stands. The RPDO this SYNC
+        latches acts after the answer (:meth:`latch_sync`): the TPDO shows the drive at the
+        SYNC's instant, before the new command. Tick-safe (one ``struct.pack``)."""
+        if self.nmt is o.NmtState.OPERATIONAL:
+            self._send_tpdo(counter)
+
+    def latch_sync(self, now_s: float, plant: ArmPlant) -> None:
+        """Real time, after :meth:`answer_sync`: latch the RPDO received since the last SYNC
+        and check the answered sample against the position and speed limits (a violation
+        faults the drive now and shows in the next TPDO). Tick-safe."""
+        self.now_s = now_s
+        if self.nmt is not o.NmtState.OPERATIONAL:
+            self.sample(plant)
+            return
+        pending = self.pending_rpdo
+        if pending is not None:
+            self.pending_rpdo = None
+            self._apply_rpdo(pending)
+        values = self.values
+        counts = values[K_POS]
+        velocity = values[K_VEL]
+        assert isinstance(counts, int)
+        assert isinstance(velocity, int)
+        self._check_limits(plant, counts, velocity)
+        self._update_statusword()
+
+    def _send_tpdo(self, counter: int) -> None:
         layout = self.tpdo
         if layout is None:
             return
@@ -605,21 +639,26 @@ class EmulatedDrive:
     def sample(self, plant: ArmPlant) -> None:
         """Read the encoder into 0x6064 / 0x606C and 0x6077; check position and speed limits."""
         counts, velocity = self.read_actuals(plant)
-        if self.state is S.OPERATION_ENABLED:
-            values = self.values
-            pmin = values[K_POS_MIN]
-            pmax = values[K_POS_MAX]
-            assert isinstance(pmin, int)
-            assert isinstance(pmax, int)
-            max_speed = values[K_MAX_SPEED]
-            assert isinstance(max_speed, int)
-            if pmin < pmax and not pmin <= counts <= pmax:
-                self.raise_fault(EMCY_REFERENCE_LIMIT)
-                self.read_actuals(plant)  # torque actual is now 0
-            elif abs(velocity) > max_speed:
-                self.raise_fault(EMCY_VELOCITY)
-                self.read_actuals(plant)
+        self._check_limits(plant, counts, velocity)
         self._update_statusword()
+
+    def _check_limits(self, plant: ArmPlant, counts: int, velocity: int) -> None:
+        """Fault on a position outside 0x607D or a speed over 0x6080 while enabled."""
+        if self.state is not S.OPERATION_ENABLED:
+            return
+        values = self.values
+        pmin = values[K_POS_MIN]
+        pmax = values[K_POS_MAX]
+        assert isinstance(pmin, int)
+        assert isinstance(pmax, int)
+        max_speed = values[K_MAX_SPEED]
+        assert isinstance(max_speed, int)
+        if pmin < pmax and not pmin <= counts <= pmax:
+            self.raise_fault(EMCY_REFERENCE_LIMIT)
+            self.read_actuals(plant)  # torque actual is now 0
+        elif abs(velocity) > max_speed:
+            self.raise_fault(EMCY_VELOCITY)
+            self.read_actuals(plant)
 
     def read_actuals(self, plant: ArmPlant) -> tuple[int, int]:
         """Update 0x6064, 0x606C, 0x6077 from the plant; return (position, velocity) counts.

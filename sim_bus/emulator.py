@@ -100,6 +100,17 @@ two RK4 substeps of at most 0.25 ms) is integrated before the answer. At 0.2 (on
 the integration ran where the master's RPDOs are handled, shortly before the next SYNC,
 and a stall of the process during it made the emulator late to that SYNC; 0.4 had fewer
 late feedbacks in the smoke test's layout (docs/BENCHMARKS.md)."""
+SAMPLE_TOLERANCE: Final = 0.1
+"""Real time: how far (a fraction of the period) a SYNC may arrive from the instant the
+drives sampled the plant for it and still be answered with that sample; farther, they
+sample again at its receipt. The master's SYNC leaves 30-90 µs after its grid instant on
+this project's VM (docs/BENCHMARKS.md), so the sample is taken within about that of the
+SYNC, as a drive whose sampling clock follows the SYNC's mean phase would."""
+SYNC_TRACKING_GAIN: Final = 0.125
+"""Real time: the weight of one SYNC's arrival in the estimate of the master's grid, from
+which the next pre-advance and sampling instant are scheduled (a first-order tracker:
+jitter averaged over about eight SYNCs; a SYNC off by a quarter period or more re-anchors
+it)."""
 HANDON_SPIN_S: Final = 100e-6
 """Real time, the emulator alone in its process: the last stretch before a frame's wire
 time ends, waited for awake instead of asleep (:attr:`ArmEmulator.handon_spin_s`). A
@@ -195,6 +206,14 @@ class ArmEmulator:
         """Real time: per TPDO handed on, how long after the end of its wire time."""
         self._next_poll_s = 0.0
         """Real time: emulator-clock time of the next poll (timers and the integration)."""
+        self._sampled_for_s = -math.inf
+        """Real time: the SYNC instant the drives last sampled the plant for (-inf: none
+        since the last SYNC)."""
+        self._sync_due_s = -math.inf
+        """Real time: the instant the next SYNC is expected at (the master's grid as
+        tracked over the SYNCs: :data:`SYNC_TRACKING_GAIN`)."""
+        self._answered_wall_s = 0.0
+        """Real time: ``time.time()`` when the last SYNC's TPDOs were queued."""
         self._last_event_s = 0.0
         """Real time: the latest event time handed to the drives (event times never go back)."""
         self.handon_spin_s = 0.0
@@ -346,16 +365,7 @@ class ArmEmulator:
                 with self.lock:
                     self.deliver_due(now)
                     if now >= self._next_poll_s:
-                        # off the receive path: the integration up to PRE_ADVANCE_LEAD
-                        # of a period before the next SYNC, under the commands latched at the
-                        # last one, and the drives' timers
-                        now = self._event_time(now)
-                        self._advance_to(now)
-                        self._poll(now)
-                        self._flush(now)
-                        period = self._period()
-                        next_poll = self._next_poll_s + period
-                        self._next_poll_s = next_poll if next_poll > now else now + period
+                        now = self.pre_advance(now)
                     wake = self._next_poll_s
                     event = self.scheduler.next_event_s(now)
                     frame_next = event is not None and event <= wake
@@ -422,6 +432,33 @@ class ArmEmulator:
             tau3 = j3.applied_torque_nm(plant.qd3) if j3 is not None else 0.0
             plant.advance(duration_s, tau1, tau2, tau3, min_substeps=min_substeps)
         self.applied_torque_nm = (tau1, tau2, plant.last_tau3_nm)
+
+    def pre_advance(self, now_s: float) -> float:
+        """Real time, off the receive path, :data:`PRE_ADVANCE_LEAD` of a period before the
+        next SYNC is due: integrate the plant up to that SYNC's expected instant under the
+        commands the drives latched at the last one (they hold until the next), let the
+        drives sample it there (their TPDOs are packed from it when the SYNC comes:
+        :meth:`_answer_sync`), and run the drives' timers at ``now_s``. Schedules the next
+        poll a period on. Returns the event time used. Tick-safe (the emulator's thread, under
+        :attr:`lock`; public for thread-less tests and benchmarks)."""
+        now = self._event_time(now_s)
+        period = self._period()
+        sync_due_s = self._next_poll_s + PRE_ADVANCE_LEAD * period
+        self._sync_due_s = sync_due_s
+        if sync_due_s > now:
+            self._advance_to(sync_due_s)
+            plant = self.plant
+            for drive in self.drives:
+                drive.read_actuals(plant)
+            self._sampled_for_s = sync_due_s
+        else:  # the SYNC is overdue (this process was not running): it samples on arrival
+            self._advance_to(now)
+            self._sampled_for_s = -math.inf
+        self._poll(now)
+        self._flush(now)
+        next_poll = self._next_poll_s + period
+        self._next_poll_s = next_poll if next_poll > now else now + period
+        return now
 
     def _advance_to(self, t_s: float, min_substeps: int = 2) -> None:
         dt = t_s - self.plant.t_s
@@ -503,7 +540,7 @@ class ArmEmulator:
             self._dispatch(cob, data, now)
             self._flush(now)
             if is_sync and self.realtime and received > 0.0:
-                self.answers.record(handled_wall - received, time.time() - received)
+                self.answers.record(handled_wall - received, self._answered_wall_s - received)
 
     def _dispatch(self, cob: int, data: bytes | bytearray, now: float) -> None:
         if self._routes_dirty:
@@ -530,15 +567,11 @@ class ArmEmulator:
             self._rebuild_routes()
 
     def _on_sync(self, cob: int, now: float, counter: int = 0) -> None:
-        if not self.realtime:
-            now = self._lock_base_s + self._lock_k * self._lock_period_s
-            self.now_s = now
-        else:
-            if self.first_sync_cpu_s is None:
-                self.first_sync_cpu_s = time.process_time()
-            # the remainder since the last poll's integration (PRE_ADVANCE_LEAD of a period)
-            self._advance_to(now, min_substeps=1)
-            self._next_poll_s = now + (1.0 - PRE_ADVANCE_LEAD) * self._period()
+        if self.realtime:
+            self._answer_sync(cob, now, counter)
+            return
+        now = self._lock_base_s + self._lock_k * self._lock_period_s
+        self.now_s = now
         self.stats.close_tick(now)
         self._poll(now)
         plant = self.plant
@@ -551,16 +584,59 @@ class ArmEmulator:
             # the truth is handed on while that master is in the tick of this SYNC.
             self.on_sync_truth(self._truth(now))
         self._flush(now)
-        if not self.realtime:
-            period = self._period()
-            if period != self._lock_period_s:
-                self._lock_base_s = now
-                self._lock_k = 0
-                self._lock_period_s = period
-            self._advance(period)
-            self._lock_k += 1
-            # frames received before the next SYNC are stamped with the time of this one
-            self.now_s = now
+        period = self._period()
+        if period != self._lock_period_s:
+            self._lock_base_s = now
+            self._lock_k = 0
+            self._lock_period_s = period
+        self._advance(period)
+        self._lock_k += 1
+        # frames received before the next SYNC are stamped with the time of this one
+        self.now_s = now
+
+    def _answer_sync(self, cob: int, now: float, counter: int) -> None:
+        """Real time: answer a SYNC received at ``now`` first, then let it act.
+
+        The drives sampled the plant at the SYNC's expected instant (:meth:`pre_advance`);
+        if it arrived within :data:`SAMPLE_TOLERANCE` of a period of that instant, their
+        TPDOs are packed from that sample and queued at once, with nothing integrated
+        before. Otherwise (a late SYNC, or no pre-advance since the last one) the plant is
+        integrated to the receipt and sampled there first (``stats.syncs_sampled_late``).
+        Then the plant is brought to the receipt, the drives' timers run, the RPDOs latch,
+        and the next poll is scheduled from the SYNC's instant on the master's grid, which
+        is tracked over the SYNCs (:data:`SYNC_TRACKING_GAIN`). Tick-safe.
+        """
+        if self.first_sync_cpu_s is None:
+            self.first_sync_cpu_s = time.process_time()
+        period = self._period()
+        plant = self.plant
+        drives = self.drives
+        expected = self._sampled_for_s
+        if abs(now - expected) > SAMPLE_TOLERANCE * period:
+            self._advance_to(now, min_substeps=1)
+            for drive in drives:
+                drive.read_actuals(plant)
+            self.stats.syncs_sampled_late += 1
+        for drive in drives:
+            if not drive.bus_off and drive.sync_cob == cob:
+                drive.answer_sync(counter)
+        self._flush(now)
+        self._answered_wall_s = time.time()
+        self._sampled_for_s = -math.inf
+        # what the SYNC does to the drives, after the answer
+        self._advance_to(now, min_substeps=1)
+        offset = now - self._sync_due_s
+        on_grid = now - offset * (1.0 - SYNC_TRACKING_GAIN) if abs(offset) < 0.25 * period else now
+        self._next_poll_s = on_grid + (1.0 - PRE_ADVANCE_LEAD) * period
+        self.stats.close_tick(now)
+        self._poll(now)
+        for drive in drives:
+            if not drive.bus_off and drive.sync_cob == cob:
+                drive.latch_sync(now, plant)
+        self.sync_count += 1
+        if self.on_sync_truth is not None:
+            self.on_sync_truth(self._truth(now))
+        self._flush(now)
 
     def _poll(self, now: float) -> None:
         if self._delayed:

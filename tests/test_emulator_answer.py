@@ -9,6 +9,7 @@ where the period's integration is scheduled.
 from __future__ import annotations
 
 import math
+import struct
 import time
 import uuid
 from collections.abc import Iterator
@@ -18,8 +19,9 @@ import pytest
 
 from drivers.cia402 import objects as o
 from sim_bus.answer_timing import AnswerTimes, HandOnLateness
-from sim_bus.config import EmulatorConfig, TimingMode
-from sim_bus.emulator import PRE_ADVANCE_LEAD, ArmEmulator
+from sim_bus.config import EmulatorConfig, InitialState, TimingMode
+from sim_bus.drive import K_POS, K_SW
+from sim_bus.emulator import PRE_ADVANCE_LEAD, SAMPLE_TOLERANCE, ArmEmulator
 from sim_bus.plant import ArmPlant
 
 PERIOD_S = 0.001
@@ -188,3 +190,124 @@ def test_one_substep_for_a_short_interval() -> None:
     assert one.snapshot() != two.snapshot()
     assert one.q1 == pytest.approx(two.q1, abs=1e-12)
     assert one.t_s == two.t_s == pytest.approx(2e-4)
+
+
+def _sdo_write(emu: ArmEmulator, node: int, index: int, sub: int, value: int, size: int) -> None:
+    """An expedited SDO download (``size`` bytes) straight into the emulator."""
+    command = {1: 0x2F, 2: 0x2B, 4: 0x23}[size]
+    data = bytes([command, index & 0xFF, index >> 8, sub]) + value.to_bytes(4, "little")
+    emu.process(can.Message(arbitration_id=0x600 + node, data=data, is_extended_id=False))
+
+
+@pytest.fixture
+def moving() -> Iterator[ArmEmulator]:
+    """A real-time emulator whose arm swings (joints 1-2 at ±5 rad/s), TPDO1 mapped to
+    statusword and position, sent on every SYNC; booted and operational."""
+    channel = f"answer-moving-{uuid.uuid4().hex}"
+    ebus = can.Bus(interface="virtual", channel=channel)
+    cfg = EmulatorConfig(
+        timing=TimingMode.REALTIME,
+        initial_state=InitialState(q_rad=(0.0, 0.0, 0.0), qd_rad_s=(5.0, -5.0, 0.0)),
+    )
+    emu = ArmEmulator(ebus, cfg)
+    try:
+        emu.boot()
+        for node in (1, 2, 3):  # CiA 301: the PDO is invalid while its mapping changes
+            _sdo_write(emu, node, 0x1800, 1, 0x80000180 + node, 4)
+            _sdo_write(emu, node, 0x1A00, 0, 0, 1)
+            _sdo_write(emu, node, 0x1A00, 1, 0x60410010, 4)
+            _sdo_write(emu, node, 0x1A00, 2, 0x60640020, 4)
+            _sdo_write(emu, node, 0x1A00, 0, 2, 1)
+            _sdo_write(emu, node, 0x1800, 1, 0x180 + node, 4)
+            _sdo_write(emu, node, 0x1800, 2, 1, 1)
+        emu.process(can.Message(arbitration_id=o.COB_NMT, data=[1, 0], is_extended_id=False))
+        _drain(emu)
+        yield emu
+    finally:
+        ebus.shutdown()
+
+
+def _drain(emu: ArmEmulator) -> list[tuple[int, bytes]]:
+    """The frames queued in the bus timing model, taken out in wire order."""
+    frames: list[tuple[int, bytes]] = []
+    while (frame := emu.scheduler.due(math.inf)) is not None:
+        frames.append((frame[0], bytes(frame[1])))
+    return frames
+
+
+def _until(emu: ArmEmulator, t_s: float) -> None:
+    while emu._clock() < t_s:
+        pass
+
+
+def _pre_advance_on_schedule(emu: ArmEmulator) -> float:
+    """Run the pre-advance at its scheduled instant; the SYNC instant it sampled for."""
+    _until(emu, emu._next_poll_s)
+    with emu.lock:
+        emu.pre_advance(emu._clock())
+    return emu._sampled_for_s
+
+
+def _tpdo_positions(frames: list[tuple[int, bytes]]) -> dict[int, tuple[int, int]]:
+    """node → (statusword, position) of the TPDO1s among ``frames``."""
+    out: dict[int, tuple[int, int]] = {}
+    for cob, data in frames:
+        if 0x181 <= cob <= 0x1FF:
+            out[cob - 0x180] = struct.unpack("<Hi", data)
+    return out
+
+
+def test_a_sync_on_time_is_answered_from_the_sample_taken_for_its_instant(
+    moving: ArmEmulator,
+) -> None:
+    emu = moving
+    time.sleep(0.002)
+    _sync(emu, 0.0)  # the first SYNC: nothing was sampled for it, it samples at its receipt
+    assert emu.stats.syncs_sampled_late == 1
+    _drain(emu)
+    for _ in range(3):
+        sampled_for = _pre_advance_on_schedule(emu)
+        assert sampled_for > emu._clock()  # ahead of time, off the receive path
+        assert emu.plant.t_s == pytest.approx(sampled_for, abs=1e-12)
+        sampled = {d.node_id: d.values[K_POS] for d in emu.drives}
+        _until(emu, sampled_for + 2e-5)
+        _sync(emu, emu._clock() - sampled_for)  # it arrived at the instant sampled for
+        assert emu.stats.syncs_sampled_late == 1
+        answered = _tpdo_positions(_drain(emu))
+        assert {node: pos for node, (_sw, pos) in answered.items()} == sampled
+
+
+def test_a_late_sync_is_sampled_at_its_receipt(moving: ArmEmulator) -> None:
+    emu = moving
+    time.sleep(0.002)
+    _sync(emu, 0.0)
+    _drain(emu)
+    sampled_for = _pre_advance_on_schedule(emu)
+    sampled = emu.drives[0].values[K_POS]
+    late_s = 0.3 * PERIOD_S  # three times the tolerance
+    assert late_s > SAMPLE_TOLERANCE * PERIOD_S
+    _until(emu, sampled_for + late_s + 2e-5)
+    _sync(emu, emu._clock() - sampled_for - late_s)
+    assert emu.stats.syncs_sampled_late == 2
+    assert emu.plant.t_s == pytest.approx(sampled_for + late_s, abs=2e-5)
+    answered = _tpdo_positions(_drain(emu))
+    # 5 rad/s over 0.3 ms at 65 536 counts/rev: about 16 counts further
+    assert answered[1][1] - sampled == pytest.approx(5.0 * late_s * 65536 / (2 * math.pi), abs=4)
+
+
+def test_the_answer_carries_the_statusword_of_the_syncs_instant(moving: ArmEmulator) -> None:
+    """A state change between the sample and the SYNC (here an SDO controlword write)
+    shows in the TPDO that answers it: only the encoder is sampled ahead."""
+    emu = moving
+    time.sleep(0.002)
+    _sync(emu, 0.0)
+    _drain(emu)
+    sampled_for = _pre_advance_on_schedule(emu)
+    before = emu.drives[0].values[K_SW]
+    _sdo_write(emu, 1, 0x6040, 0, int(o.ControlCommand.SHUTDOWN), 2)  # switch on disabled → ready to switch on
+    _drain(emu)  # the SDO's answer
+    _until(emu, sampled_for + 2e-5)
+    _sync(emu, emu._clock() - sampled_for)
+    statusword = _tpdo_positions(_drain(emu))[1][0]
+    assert statusword != before
+    assert o.decode_state(statusword) is o.Cia402State.READY_TO_SWITCH_ON

@@ -99,7 +99,7 @@ def test_5_s_hold_in_real_time_completes_at_the_shipped_budget(tmp_path: Path) -
     answers = {
         k: v
         for k, v in emulator_stats.items()
-        if k.startswith(("wake", "answer", "handon", "syncs_unanswered", "tpdos_lost", "cpu_us"))
+        if k.startswith(("wake", "answer", "handon", "syncs_", "tpdos_lost", "cpu_us"))
     }
     detail = (
         f"{outcome.status.value}: {outcome.reason} after {outcome.ticks} ticks; "
