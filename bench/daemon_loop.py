@@ -112,6 +112,7 @@ def bench_session(
                 if sess.emulator is not None:
                     out.update(sess.emulator.stats.summary())
                     out.update(sess.emulator.answers.summary_us())
+                    out.update(sess.emulator.grid_answers.summary_us(prefix="grid_"))
     else:
         with (
             emulator_process(site.bus, emulator_config(site), sched_fifo_priority=fifo) as stats,

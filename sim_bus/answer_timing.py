@@ -57,15 +57,15 @@ class AnswerTimes:
     def _kept(self, column: array[float]) -> list[float]:
         return list(column[: min(self.count, self.capacity)])
 
-    def summary_us(self) -> dict[str, float]:
-        """p50, p99, p99.9 and max of both intervals in µs, and the count (not for the
-        tick: it sorts)."""
-        out: dict[str, float] = {"answers": float(self.count)}
+    def summary_us(self, prefix: str = "") -> dict[str, float]:
+        """p50, p99, p99.9 and max of both intervals in µs, and the count, under keys that
+        begin with ``prefix`` (not for the tick: it sorts)."""
+        out: dict[str, float] = {f"{prefix}answers": float(self.count)}
         for name, column in (("wake", self._wake), ("answer", self._answer)):
             values = sorted(self._kept(column))
             for p in (50.0, 99.0, 99.9):
-                out[f"{name}_p{p:g}_us"] = round(_percentile(values, p) * 1e6, 1)
-            out[f"{name}_max_us"] = round(values[-1] * 1e6, 1) if values else math.nan
+                out[f"{prefix}{name}_p{p:g}_us"] = round(_percentile(values, p) * 1e6, 1)
+            out[f"{prefix}{name}_max_us"] = round(values[-1] * 1e6, 1) if values else math.nan
         return out
 
 

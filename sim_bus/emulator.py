@@ -116,6 +116,11 @@ HANDON_SPIN_S: Final = 100e-6
 time ends, waited for awake instead of asleep (:attr:`ArmEmulator.handon_spin_s`). A
 wake-up from ``select`` comes 30-60 µs late on this project's VM (docs/BENCHMARKS.md); the
 feedback's last TPDO would reach the master that much after its wire time."""
+SYNC_SPIN_S: Final = 100e-6
+"""Real time, the emulator alone in its process: how long before a SYNC's expected instant
+it waits for the SYNC awake (:attr:`ArmEmulator.sync_spin_s`). Asleep, the SYNC's
+handling began 70-80 µs after its receipt at the median on this project's VM (its
+wake-up from ``select``), which was most of the answer time (docs/BENCHMARKS.md)."""
 TIMER_SLACK_NS: Final = 1000
 """Real time: the emulator process's timer slack (``PR_SET_TIMERSLACK``; Linux's default is
 50 µs), so that a TPDO is handed on within microseconds of the end of its wire time."""
@@ -202,6 +207,10 @@ class ArmEmulator:
         self.answers = AnswerTimes()
         """Real time: per answered SYNC, its receipt to handling and to the last TPDO handed
         to the bus timing model (:mod:`sim_bus.answer_timing`)."""
+        self.grid_answers = AnswerTimes()
+        """Real time: the same for the SYNCs that came on the master's grid (within
+        :data:`SAMPLE_TOLERANCE` of their instant: a job's ticks), without those of the
+        bring-up and the idle supervision, whose pace is irregular by design."""
         self.handons = HandOnLateness()
         """Real time: per TPDO handed on, how long after the end of its wire time."""
         self._next_poll_s = 0.0
@@ -216,6 +225,15 @@ class ArmEmulator:
         """Real time: ``time.time()`` when the last SYNC's TPDOs were queued."""
         self._last_event_s = 0.0
         """Real time: the latest event time handed to the drives (event times never go back)."""
+        self.sync_spin_s = 0.0
+        """Real time: how long before a SYNC's expected instant the emulator's thread stops
+        sleeping and waits for it awake, until it arrives or is a :data:`SAMPLE_TOLERANCE`
+        late (0: it sleeps). Only while the SYNCs come on their grid, and only for an
+        emulator alone in its process (:func:`run_emulator_process` sets
+        :data:`SYNC_SPIN_S`): the wait holds the GIL and a CPU."""
+        self._sync_on_grid = False
+        """Real time: whether the last SYNC came within the tolerance of its instant."""
+        self._tolerance_s = SAMPLE_TOLERANCE * cfg.period_s
         self.handon_spin_s = 0.0
         """Real time: how long before a frame's wire time ends the emulator's thread stops
         sleeping and waits for it awake (0: it sleeps until then). Only for an emulator
@@ -367,6 +385,12 @@ class ArmEmulator:
                     if now >= self._next_poll_s:
                         now = self.pre_advance(now)
                     wake = self._next_poll_s
+                    if self.sync_spin_s > 0.0 and self._sync_on_grid:
+                        due = self._sampled_for_s  # -inf unless a sample waits for its SYNC
+                        if due - self.sync_spin_s <= now <= due + self._tolerance_s:
+                            wake = now  # the SYNC is due within the spin: wait awake
+                        elif now < due - self.sync_spin_s:
+                            wake = min(wake, due - self.sync_spin_s)
                     event = self.scheduler.next_event_s(now)
                     frame_next = event is not None and event <= wake
                     if frame_next:
@@ -540,7 +564,11 @@ class ArmEmulator:
             self._dispatch(cob, data, now)
             self._flush(now)
             if is_sync and self.realtime and received > 0.0:
-                self.answers.record(handled_wall - received, self._answered_wall_s - received)
+                wake_s = handled_wall - received
+                answer_s = self._answered_wall_s - received
+                self.answers.record(wake_s, answer_s)
+                if self._sync_on_grid:
+                    self.grid_answers.record(wake_s, answer_s)
 
     def _dispatch(self, cob: int, data: bytes | bytearray, now: float) -> None:
         if self._routes_dirty:
@@ -612,7 +640,10 @@ class ArmEmulator:
         plant = self.plant
         drives = self.drives
         expected = self._sampled_for_s
-        if abs(now - expected) > SAMPLE_TOLERANCE * period:
+        tolerance = SAMPLE_TOLERANCE * period
+        self._tolerance_s = tolerance
+        self._sync_on_grid = on_grid = abs(now - expected) <= tolerance
+        if not on_grid:
             self._advance_to(now, min_substeps=1)
             for drive in drives:
                 drive.read_actuals(plant)
@@ -897,6 +928,7 @@ def run_emulator_process(
         gc.collect()
         gc.freeze()
         emulator.handon_spin_s = HANDON_SPIN_S
+        emulator.sync_spin_s = SYNC_SPIN_S
         cpu_start_s = time.process_time()
         emulator.start()
         if ready_event is not None:
@@ -932,6 +964,7 @@ def _process_summary(emulator: ArmEmulator, cpu_start_s: float) -> dict[str, flo
     summary = {
         **emulator.stats.summary(),
         **emulator.answers.summary_us(),
+        **emulator.grid_answers.summary_us(prefix="grid_"),
         **emulator.handons.summary_us(),
         "cpu_s": round(cpu_end_s - cpu_start_s, 3),
     }

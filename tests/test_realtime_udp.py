@@ -99,7 +99,7 @@ def test_5_s_hold_in_real_time_completes_at_the_shipped_budget(tmp_path: Path) -
     answers = {
         k: v
         for k, v in emulator_stats.items()
-        if k.startswith(("wake", "answer", "handon", "syncs_", "tpdos_lost", "cpu_us"))
+        if k.startswith(("wake", "answer", "grid_", "handon", "syncs_", "tpdos_lost", "cpu_us"))
     }
     detail = (
         f"{outcome.status.value}: {outcome.reason} after {outcome.ticks} ticks; "
@@ -107,6 +107,7 @@ def test_5_s_hold_in_real_time_completes_at_the_shipped_budget(tmp_path: Path) -
         f"emulator: {answers}; the hypervisor took {steal_s() - steal_before:.3f} s of CPU "
         "from this VM during the test (steal)"
     )
+    print(f"smoke: {detail}")  # in the log of a passing run too (pytest -rA)
     assert outcome.status is JobStatus.COMPLETED, detail
     # spin-up, the 5 s hold, the return to rest: every period ran, or was counted missed
     assert outcome.ticks + outcome.missed_deadlines >= round(5.5 / period), detail
