@@ -74,6 +74,7 @@ realtime:
   cpu_affinity: [1]
   lock_memory: true
   freeze_gc: true
+  spin_wait_us: 100            # the last 100 µs before each tick awake: the SYNC leaves on time
 job_limits:
   max_duration_s: 120.0
 results_dir: /var/lib/smdob/results

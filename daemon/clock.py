@@ -28,14 +28,24 @@ class ClockKind(Enum):
 
 
 class RealtimeClock:
-    """The wall clock: ticks on absolute deadlines of ``time.monotonic``."""
+    """The wall clock: ticks on absolute deadlines of ``time.monotonic``.
+
+    ``spin_s``: the last stretch before each deadline is waited for awake (a busy wait)
+    instead of asleep, so that the tick starts within microseconds of its deadline rather
+    than a wake-up's latency after it (30-90 µs on this project's VM). Only for a tick
+    thread with a CPU of its own (``realtime.cpu_affinity`` and SCHED_FIFO): the wait
+    takes that CPU.
+    """
 
     kind = ClockKind.REALTIME
 
-    __slots__ = ("_origin",)
+    __slots__ = ("_origin", "spin_s")
 
-    def __init__(self) -> None:
+    def __init__(self, spin_s: float = 0.0) -> None:
+        if not 0.0 <= spin_s < 0.01:
+            raise ValueError(f"spin_s must be in [0, 0.01) s, got {spin_s}")
         self._origin = time.monotonic()
+        self.spin_s = spin_s
 
     def start(self) -> float:
         """Start the job's time axis now; returns the first deadline (job time 0)."""
@@ -47,12 +57,17 @@ class RealtimeClock:
         return time.monotonic() - self._origin
 
     def wait_until(self, deadline_s: float) -> float:
-        """Sleep until job time ``deadline_s``; return the job time of the wake-up. Tick-safe."""
+        """Sleep until job time ``deadline_s`` (the last :attr:`spin_s` of it awake); return
+        the job time of the wake-up. Tick-safe."""
         origin = self._origin
-        remaining = deadline_s - (time.monotonic() - origin)
+        clock = time.monotonic
+        remaining = deadline_s - (clock() - origin) - self.spin_s
         if remaining > 0.0:
             time.sleep(remaining)
-        return time.monotonic() - origin
+        until = origin + deadline_s
+        while clock() < until:
+            pass
+        return clock() - origin
 
     def to_wall(self, job_s: float) -> float:
         """The ``time.monotonic`` value of a job time."""

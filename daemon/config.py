@@ -161,6 +161,9 @@ class RealtimeConfig:
     cpu_affinity: Annotated[tuple[int, ...], pydantic.BeforeValidator(_cpu_list)] = ()
     lock_memory: Flag = False
     freeze_gc: Flag = True
+    spin_wait_us: Annotated[float, Number(unit="µs", ge=0.0, le=500.0)] = 0.0
+    """The last stretch before each tick's deadline waited for awake (busy) instead of
+    asleep (:class:`daemon.clock.RealtimeClock`); only with a CPU of the tick's own."""
 
 
 @config_section

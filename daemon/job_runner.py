@@ -83,7 +83,9 @@ class DriveSession:
 
 def make_clock(site: SiteConfig) -> Clock:
     """The clock policy the site asks for."""
-    return LockstepClock() if site.tick.clock is TickClock.LOCKSTEP else RealtimeClock()
+    if site.tick.clock is TickClock.LOCKSTEP:
+        return LockstepClock()
+    return RealtimeClock(spin_s=site.realtime.spin_wait_us * 1e-6)
 
 
 def freeze_baseline_heap() -> None:
@@ -159,7 +161,12 @@ def run_job(
         records = recording_metadata(sess.site, job, metadata)
         # lockstep may wait for the writer rather than drop the newest samples
         wait_s = LOCKSTEP_RING_WAIT_S if lockstep else 0.0
-        return Recorder(recording_path(results_dir, job), records, full_ring_wait_s=wait_s)
+        return Recorder(
+            recording_path(results_dir, job),
+            records,
+            full_ring_wait_s=wait_s,
+            avoid_cpus=sess.site.realtime.cpu_affinity,
+        )
 
     def finish_supervised(finish: Callable[[], None]) -> None:
         # the writer's last flush: often 20-40 ms. A bus that fails meanwhile is the

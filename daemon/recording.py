@@ -60,7 +60,7 @@ import multiprocessing
 import threading
 import time
 import weakref
-from collections.abc import Mapping
+from collections.abc import Iterable, Mapping
 from multiprocessing.connection import Connection, wait
 from multiprocessing.context import ForkServerContext
 from multiprocessing.process import BaseProcess
@@ -287,13 +287,16 @@ class Recorder:
         start_timeout_s: float = 30.0,
         finish_timeout_s: float = 30.0,
         full_ring_wait_s: float = 0.0,
+        avoid_cpus: Iterable[int] = (),
         _disk_full_after_bytes: int | None = None,
         _writer_start_delay_s: float = 0.0,
     ) -> None:
         """Create the shared rings, start the writer process and wait until it has opened
         ``path`` and written the header, schemas, channels and metadata.
 
-        Ring sizes are rounded up to powers of two. ``full_ring_wait_s`` is for lockstep,
+        ``avoid_cpus``: CPUs the writer process must not run on (the tick's:
+        :mod:`daemon.cpu_placement`). Ring sizes are rounded up to powers of two.
+        ``full_ring_wait_s`` is for lockstep,
         where the tick may wait: a producer that finds a ring full waits up to that long for
         the writer to free a slot before it drops the sample (0, for real time: it drops at
         once). The writer cannot keep up with a lockstep job that runs several times faster
@@ -356,6 +359,7 @@ class Recorder:
             compression=compression,
             disk_full_after_bytes=_disk_full_after_bytes,
             start_delay_s=_writer_start_delay_s,
+            avoid_cpus=frozenset(avoid_cpus),
         )
         self.startup_s = self._start_writer(spec, layout, start_timeout_s)
         _LIVE.add(self)

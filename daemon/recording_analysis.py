@@ -12,6 +12,7 @@ SIGKILL of the daemon leaves nothing behind). Nothing here runs inside a tick.
 from __future__ import annotations
 
 import os
+from collections.abc import Iterable
 from contextlib import suppress
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -19,6 +20,7 @@ from typing import Final
 
 import numpy as np
 
+from daemon.cpu_placement import leave_cpus
 from daemon.job_metrics import job_error_figures, job_proper_mask
 from daemon.recording import process_context
 from daemon.recording_layout import RecordingStatus
@@ -64,11 +66,14 @@ def analyse_recording(path: str | Path, duration_s: float, period_s: float) -> d
     return out
 
 
-def _child_main(conn: Connection, path: str, duration_s: float, period_s: float) -> None:
-    """The analysis process: lower its priority, analyse, send ("done", figures) or
-    ("failed", text)."""
+def _child_main(
+    conn: Connection, path: str, duration_s: float, period_s: float, avoid_cpus: frozenset[int]
+) -> None:
+    """The analysis process: lower its priority, leave the tick's CPUs, analyse, send
+    ("done", figures) or ("failed", text)."""
     with suppress(OSError):
         os.nice(ANALYSIS_NICE)
+    leave_cpus(avoid_cpus)
     try:
         conn.send(("done", analyse_recording(path, duration_s, period_s)))
     except Exception as exc:  # handed to the daemon as the analysis's result
@@ -78,9 +83,14 @@ def _child_main(conn: Connection, path: str, duration_s: float, period_s: float)
 
 
 def analyse_in_child(
-    path: str | Path, duration_s: float, period_s: float, timeout_s: float
+    path: str | Path,
+    duration_s: float,
+    period_s: float,
+    timeout_s: float,
+    avoid_cpus: Iterable[int] = (),
 ) -> dict[str, object]:
-    """:func:`analyse_recording` in a child process at lower priority (see the module);
+    """:func:`analyse_recording` in a child process at lower priority, off the CPUs in
+    ``avoid_cpus`` (the tick's: :mod:`daemon.cpu_placement`; see the module);
     blocks the calling thread (not the tick's: a helper thread) until the figures are
     back. Raises :class:`AnalysisError` if the analysis failed, took longer than
     ``timeout_s`` (its process is killed) or its process died."""
@@ -88,7 +98,7 @@ def analyse_in_child(
     receiver, sender = ctx.Pipe(duplex=False)
     process = ctx.Process(
         target=_child_main,
-        args=(sender, str(path), duration_s, period_s),
+        args=(sender, str(path), duration_s, period_s, frozenset(avoid_cpus)),
         name="smdob-analysis",
         daemon=True,
     )

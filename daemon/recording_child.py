@@ -45,6 +45,7 @@ from typing import Final, cast
 import numpy as np
 from mcap.writer import CompressionType, Writer
 
+from daemon.cpu_placement import leave_cpus
 from daemon.recording_layout import (
     CAN_SCHEMA,
     INTEGER_FIELDS,
@@ -118,6 +119,8 @@ class ChildSpec:
     """For tests: writes fail with ENOSPC once this many bytes follow the start-up."""
     start_delay_s: float = 0.0
     """For tests: wait this long between opening the file and saying ready (a slow start)."""
+    avoid_cpus: frozenset[int] = frozenset()
+    """CPUs the writer must not run on (the tick's): :func:`daemon.cpu_placement.leave_cpus`."""
 
 
 def _tick_template() -> str:
@@ -593,6 +596,7 @@ def child_main(spec: ChildSpec, segment: Segment, inbox: Connection, outbox: Con
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _lower_priority()
+    leave_cpus(spec.avoid_cpus)
     views: RingViews | None = None
     try:
         views = RingViews(segment, spec.layout)

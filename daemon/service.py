@@ -577,7 +577,11 @@ class Service:
             os.sched_setaffinity(0, self._process_cpus)
         try:
             figures = analyse_in_child(
-                path, record.duration_s, self.site.tick.period_s, self.options.analysis_timeout_s
+                path,
+                record.duration_s,
+                self.site.tick.period_s,
+                self.options.analysis_timeout_s,
+                avoid_cpus=self.site.realtime.cpu_affinity,
             )
         except (AnalysisError, OSError) as exc:
             record.result["analysis"] = f"failed: {exc}"

@@ -657,8 +657,8 @@ class ArmEmulator:
         # what the SYNC does to the drives, after the answer
         self._advance_to(now, min_substeps=1)
         offset = now - self._sync_due_s
-        on_grid = now - offset * (1.0 - SYNC_TRACKING_GAIN) if abs(offset) < 0.25 * period else now
-        self._next_poll_s = on_grid + (1.0 - PRE_ADVANCE_LEAD) * period
+        grid_s = now - offset * (1.0 - SYNC_TRACKING_GAIN) if abs(offset) < 0.25 * period else now
+        self._next_poll_s = grid_s + (1.0 - PRE_ADVANCE_LEAD) * period
         self.stats.close_tick(now)
         self._poll(now)
         for drive in drives:

@@ -658,3 +658,11 @@ def test_job_file_syntax_error(tmp_path: Path) -> None:
         load_job(path, default_site())
     assert info.value.file == str(path)
     assert info.value.key.startswith("line ")
+
+
+def test_site_spin_wait() -> None:
+    assert load_site(REPO / "configs" / "site-vcan0.yaml").realtime.spin_wait_us == 100.0
+    assert default_site().realtime.spin_wait_us == 0.0
+    data = site_data()
+    data["realtime"]["spin_wait_us"] = -5
+    assert_located(parse_site_error(data), "site.yaml", "realtime.spin_wait_us", "-5", "0")

@@ -284,6 +284,7 @@ def test_a_late_sync_is_sampled_at_its_receipt(moving: ArmEmulator) -> None:
     _drain(emu)
     sampled_for = _pre_advance_on_schedule(emu)
     sampled = emu.drives[0].values[K_POS]
+    assert isinstance(sampled, int)
     late_s = 0.3 * PERIOD_S  # three times the tolerance
     assert late_s > SAMPLE_TOLERANCE * PERIOD_S
     _until(emu, sampled_for + late_s + 2e-5)
@@ -304,7 +305,8 @@ def test_the_answer_carries_the_statusword_of_the_syncs_instant(moving: ArmEmula
     _drain(emu)
     sampled_for = _pre_advance_on_schedule(emu)
     before = emu.drives[0].values[K_SW]
-    _sdo_write(emu, 1, 0x6040, 0, int(o.ControlCommand.SHUTDOWN), 2)  # switch on disabled → ready to switch on
+    # switch on disabled → ready to switch on
+    _sdo_write(emu, 1, 0x6040, 0, int(o.ControlCommand.SHUTDOWN), 2)
     _drain(emu)  # the SDO's answer
     _until(emu, sampled_for + 2e-5)
     _sync(emu, emu._clock() - sampled_for)

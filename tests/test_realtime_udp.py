@@ -107,7 +107,7 @@ def test_5_s_hold_in_real_time_completes_at_the_shipped_budget(tmp_path: Path) -
         f"emulator: {answers}; the hypervisor took {steal_s() - steal_before:.3f} s of CPU "
         "from this VM during the test (steal)"
     )
-    print(f"smoke: {detail}")  # in the log of a passing run too (pytest -rA)
+    print(f"smoke: {detail}")  # noqa: T201 (the figures in the log of a passing run too)
     assert outcome.status is JobStatus.COMPLETED, detail
     # spin-up, the 5 s hold, the return to rest: every period ran, or was counted missed
     assert outcome.ticks + outcome.missed_deadlines >= round(5.5 / period), detail

@@ -423,3 +423,34 @@ def test_no_gc_tracked_allocation_per_tick() -> None:
     short = _net_gc_allocations(0.1)
     long = _net_gc_allocations(2.1)
     assert long - short <= 5, (short, long)
+
+
+@pytest.mark.parametrize("spin_s", [0.0, 0.0005])
+def test_the_realtime_clock_never_wakes_before_the_deadline(spin_s: float) -> None:
+    clock = RealtimeClock(spin_s=spin_s)
+    clock.start()
+    for k in range(1, 21):
+        deadline = k * 0.001
+        assert clock.wait_until(deadline) >= deadline
+
+
+def test_the_realtime_clock_spin_spends_its_stretch_awake() -> None:
+    """With a spin, the thread's CPU time over the waits covers the spun stretch of each
+    (a sleep takes none). The margin (a quarter of it) holds on a loaded machine, where
+    the spinning thread gets only part of a CPU."""
+    ticks = 50
+    cpu_s = {}
+    for spin_s in (0.0, 0.0008):
+        clock = RealtimeClock(spin_s=spin_s)
+        clock.start()
+        before = time.thread_time()
+        for k in range(1, ticks + 1):
+            clock.wait_until(k * 0.001)
+        cpu_s[spin_s] = time.thread_time() - before
+    assert cpu_s[0.0008] > cpu_s[0.0] + 0.25 * ticks * 0.0008
+
+
+@pytest.mark.parametrize("spin_s", [-1e-6, 0.01])
+def test_the_realtime_clock_refuses_an_absurd_spin(spin_s: float) -> None:
+    with pytest.raises(ValueError, match="spin_s"):
+        RealtimeClock(spin_s=spin_s)
