@@ -15,13 +15,21 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
 - **realtime**: the plant advances on the wall clock (at every event and at least every
   period) whether or not SYNCs come, so late or missing SYNCs and commands have their
   physical effect. Every frame takes effect at its receipt (the bus's receive timestamp),
-  not when this process gets round to it. A SYNC is answered first: the plant is advanced
-  over the short remainder since the last integration, the drives sample it at the SYNC's
-  instant and pack their TPDOs, and the TPDOs are handed to the bus timing model at once
-  (:attr:`ArmEmulator.answers` logs how long that took). The rest of the period's
-  integration happens off the receive path, at a poll ``PRE_ADVANCE_LEAD`` of a period
-  before the next SYNC is due, under the commands the drives latched at this SYNC (which
-  hold until the next one). Answers are queued in a
+  not when this process gets round to it. A SYNC is answered first: at a poll
+  ``PRE_ADVANCE_LEAD`` of a period before the next SYNC is due (off the receive path),
+  the plant is integrated up to the SYNC's expected instant, under the commands the drives
+  latched at the last SYNC (which hold until the next one), and the drives sample it
+  there (:meth:`ArmEmulator.pre_advance`); the SYNC's instant is the master's grid,
+  tracked over the SYNCs. When the SYNC arrives within :data:`SAMPLE_TOLERANCE` of that
+  instant, the drives pack their TPDOs from that sample and the statusword as it stands,
+  and the TPDOs are handed to the bus timing model at once; only then is the plant
+  brought to the receipt, do the drives' timers run and the RPDOs latch, so a TPDO shows
+  the drive at the SYNC's instant, before the command it latches (a SYNC farther from
+  its instant is sampled at its receipt: ``stats.syncs_sampled_late``).
+  :attr:`ArmEmulator.answers` logs how long the answer took
+  (:attr:`ArmEmulator.grid_answers` for the SYNCs on the grid). An emulator alone in its process waits for a
+  SYNC due within :data:`SYNC_SPIN_S` awake. Lockstep keeps the order latch, sample,
+  send (a lockstep master waits for the answer anyway). Answers are queued in a
   :class:`~sim_bus.bus_timing.TransmitScheduler` and released in arbitration order, each
   at the end of its wire time, counted from the SYNC's receipt plus the drive's
   ``processing_delay_s``; a frame whose wire time has ended by the time the emulator has
@@ -94,12 +102,12 @@ BRAKE_STEP_S: Final = 0.001
 """Longest plant step over which a dynamic brake's torque −b·q̇ is held (b·T/J ≤ 0.011 for
 the three joints: the hold costs about 1 % of the brake's effect per step)."""
 PRE_ADVANCE_LEAD: Final = 0.4
-"""Real time: the period's integration runs this fraction of a period before the next SYNC
-is due, so that on its arrival only the remainder (0.4 ms at 1 kHz plus the SYNC's jitter:
-two RK4 substeps of at most 0.25 ms) is integrated before the answer. At 0.2 (one substep)
-the integration ran where the master's RPDOs are handled, shortly before the next SYNC,
-and a stall of the process during it made the emulator late to that SYNC; 0.4 had fewer
-late feedbacks in the smoke test's layout (docs/BENCHMARKS.md)."""
+"""Real time: the period's integration, up to the next SYNC's expected instant, and the
+drives' samples there run this fraction of a period before that instant
+(:meth:`ArmEmulator.pre_advance`), so that nothing is integrated before a SYNC's answer.
+At 0.2 the integration ran where the master's RPDOs are handled, shortly before the next
+SYNC, and a stall of the process during it made the emulator late to that SYNC; 0.4 had
+fewer late feedbacks in the smoke test's layout (docs/BENCHMARKS.md)."""
 SAMPLE_TOLERANCE: Final = 0.1
 """Real time: how far (a fraction of the period) a SYNC may arrive from the instant the
 drives sampled the plant for it and still be answered with that sample; farther, they

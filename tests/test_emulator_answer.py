@@ -98,8 +98,7 @@ def test_the_periods_integration_is_scheduled_off_the_receive_path(
     _sync(emu, 0.0)
     t_sync = emu.plant.t_s
     assert emu._next_poll_s == pytest.approx(t_sync + (1.0 - PRE_ADVANCE_LEAD) * PERIOD_S)
-    # a SYNC one period later needs only the remainder: the plant was not advanced past
-    # the receipt by the answer
+    # the answer did not integrate past the receipt: the period is the pre-advance's
     time.sleep(0.001)
     _sync(emu, 0.0)
     assert emu.plant.t_s > t_sync
