@@ -163,7 +163,8 @@ class RealtimeConfig:
     freeze_gc: Flag = True
     spin_wait_us: Annotated[float, Number(unit="µs", ge=0.0, le=500.0)] = 0.0
     """The last stretch before each tick's deadline waited for awake (busy) instead of
-    asleep (:class:`daemon.clock.RealtimeClock`); only with a CPU of the tick's own."""
+    asleep (:class:`daemon.clock.RealtimeClock`); taken only when the tick thread got its
+    ``cpu_affinity`` and other CPUs remain (:func:`daemon.job_runner.tick_spin_s`)."""
 
 
 @config_section

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import gc
+import os
 import sys
 import threading
 import time
@@ -37,7 +38,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 from daemon.clock import LOCKSTEP_FEEDBACK_TIMEOUT_S, Clock, LockstepClock, RealtimeClock
-from daemon.config import SiteConfig, TickClock
+from daemon.config import RealtimeConfig, SiteConfig, TickClock
 from daemon.config_job import JobConfig
 from daemon.job_build import build_job, warm_up
 from daemon.recording import Recorder
@@ -85,7 +86,24 @@ def make_clock(site: SiteConfig) -> Clock:
     """The clock policy the site asks for."""
     if site.tick.clock is TickClock.LOCKSTEP:
         return LockstepClock()
-    return RealtimeClock(spin_s=site.realtime.spin_wait_us * 1e-6)
+    return RealtimeClock(spin_s=tick_spin_s(site.realtime))
+
+
+def tick_spin_s(config: RealtimeConfig) -> float:
+    """``realtime.spin_wait_us`` in seconds if the calling thread (the tick's) runs pinned
+    to the site's ``cpu_affinity`` on a machine with other CPUs, else 0: a busy wait on a
+    CPU shared with the drives' emulator or the daemon's other work would take their time
+    (in a one-CPU user-mode-linux guest the pinning is refused). Not for the tick."""
+    wanted = frozenset(config.cpu_affinity)
+    if config.spin_wait_us <= 0.0 or not wanted:
+        return 0.0
+    try:
+        mine = frozenset(os.sched_getaffinity(0))
+    except OSError:
+        return 0.0
+    if not mine <= wanted or len(mine) >= (os.cpu_count() or 1):
+        return 0.0
+    return config.spin_wait_us * 1e-6
 
 
 def freeze_baseline_heap() -> None:

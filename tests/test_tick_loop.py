@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from daemon.clock import ClockKind, LockstepClock, RealtimeClock
 from daemon.config import SiteConfig, default_site
 from daemon.config_job import JobConfig, parse_job
 from daemon.job_build import REST_POSTURE_RAD, build_job
+from daemon.job_runner import tick_spin_s
 from daemon.recording import Recorder
 from daemon.recording_layout import RecordingStatus
 from daemon.recording_reader import read_recording
@@ -454,3 +456,20 @@ def test_the_realtime_clock_spin_spends_its_stretch_awake() -> None:
 def test_the_realtime_clock_refuses_an_absurd_spin(spin_s: float) -> None:
     with pytest.raises(ValueError, match="spin_s"):
         RealtimeClock(spin_s=spin_s)
+
+
+def test_the_tick_spins_only_pinned_to_its_own_cpu() -> None:
+    site = default_site()
+    before = os.sched_getaffinity(0)
+    cpus = sorted(before)
+    spin = dataclasses.replace(site.realtime, spin_wait_us=100.0, cpu_affinity=(cpus[-1],))
+    assert tick_spin_s(dataclasses.replace(spin, cpu_affinity=())) == 0.0  # not pinned
+    assert tick_spin_s(dataclasses.replace(spin, spin_wait_us=0.0)) == 0.0
+    if len(cpus) < 2 or len(cpus) < (os.cpu_count() or 1):
+        pytest.skip("needs every CPU of the machine, two or more")
+    assert tick_spin_s(spin) == 0.0  # this thread is not pinned yet
+    os.sched_setaffinity(0, {cpus[-1]})
+    try:
+        assert tick_spin_s(spin) == pytest.approx(100e-6)
+    finally:
+        os.sched_setaffinity(0, before)
