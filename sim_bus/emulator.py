@@ -28,8 +28,8 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
   its instant is sampled at its receipt: ``stats.syncs_sampled_late``).
   :attr:`ArmEmulator.answers` logs how long the answer took
   (:attr:`ArmEmulator.grid_answers` for the SYNCs on the grid). An emulator alone in its
-  process waits for a SYNC due within :data:`SYNC_SPIN_S` awake. Lockstep keeps the order latch, sample,
-  send (a lockstep master waits for the answer anyway). Answers are queued in a
+  process waits for a SYNC due within :data:`SYNC_SPIN_S` awake. Lockstep keeps the order
+  latch, sample, send (a lockstep master waits for the answer anyway). Answers are queued in a
   :class:`~sim_bus.bus_timing.TransmitScheduler` and released in arbitration order, each
   at the end of its wire time, counted from the SYNC's receipt plus the drive's
   ``processing_delay_s``; a frame whose wire time has ended by the time the emulator has
