@@ -489,16 +489,9 @@ class EmulatedDrive:
         In real time the emulator answers first instead (:meth:`answer_sync`, then
         :meth:`latch_sync`). Tick-safe.
         """
-        self.now_s = now_s
-        if self.nmt is not o.NmtState.OPERATIONAL:
+        if self._latch(now_s, plant):
             self.sample(plant)
-            return
-        pending = self.pending_rpdo
-        if pending is not None:
-            self.pending_rpdo = None
-            self._apply_rpdo(pending)
-        self.sample(plant)
-        self._send_tpdo(counter)
+            self._send_tpdo(counter)
 
     def answer_sync(self, counter: int = 0) -> None:
         """Real time: send the TPDO1 that answers a SYNC, packed now from the encoder values
@@ -513,14 +506,8 @@ class EmulatedDrive:
         """Real time, after :meth:`answer_sync`: latch the RPDO received since the last SYNC
         and check the answered sample against the position and speed limits (a violation
         faults the drive now and shows in the next TPDO). Tick-safe."""
-        self.now_s = now_s
-        if self.nmt is not o.NmtState.OPERATIONAL:
-            self.sample(plant)
+        if not self._latch(now_s, plant):
             return
-        pending = self.pending_rpdo
-        if pending is not None:
-            self.pending_rpdo = None
-            self._apply_rpdo(pending)
         values = self.values
         counts = values[K_POS]
         velocity = values[K_VEL]
@@ -528,6 +515,19 @@ class EmulatedDrive:
         assert isinstance(velocity, int)
         self._check_limits(plant, counts, velocity)
         self._update_statusword()
+
+    def _latch(self, now_s: float, plant: ArmPlant) -> bool:
+        """A SYNC at ``now_s``: apply the RPDO received since the last one; False (the
+        encoder sampled, nothing latched) when the node is not operational."""
+        self.now_s = now_s
+        if self.nmt is not o.NmtState.OPERATIONAL:
+            self.sample(plant)
+            return False
+        pending = self.pending_rpdo
+        if pending is not None:
+            self.pending_rpdo = None
+            self._apply_rpdo(pending)
+        return True
 
     def _send_tpdo(self, counter: int) -> None:
         layout = self.tpdo

@@ -276,12 +276,17 @@ def test_a_sync_on_time_is_answered_from_the_sample_taken_for_its_instant(
         assert {node: pos for node, (_sw, pos) in answered.items()} == sampled
 
 
-def test_a_late_sync_is_sampled_at_its_receipt(moving: ArmEmulator) -> None:
-    emu = moving
+def _on_the_grid(emu: ArmEmulator) -> float:
+    """A first SYNC, then the pre-advance for the next; the instant it sampled for."""
     time.sleep(0.002)
     _sync(emu, 0.0)
     _drain(emu)
-    sampled_for = _pre_advance_on_schedule(emu)
+    return _pre_advance_on_schedule(emu)
+
+
+def test_a_late_sync_is_sampled_at_its_receipt(moving: ArmEmulator) -> None:
+    emu = moving
+    sampled_for = _on_the_grid(emu)
     sampled = emu.drives[0].values[K_POS]
     assert isinstance(sampled, int)
     late_s = 0.3 * PERIOD_S  # three times the tolerance
@@ -299,10 +304,7 @@ def test_the_answer_carries_the_statusword_of_the_syncs_instant(moving: ArmEmula
     """A state change between the sample and the SYNC (here an SDO controlword write)
     shows in the TPDO that answers it: only the encoder is sampled ahead."""
     emu = moving
-    time.sleep(0.002)
-    _sync(emu, 0.0)
-    _drain(emu)
-    sampled_for = _pre_advance_on_schedule(emu)
+    sampled_for = _on_the_grid(emu)
     before = emu.drives[0].values[K_SW]
     # switch on disabled → ready to switch on
     _sdo_write(emu, 1, 0x6040, 0, int(o.ControlCommand.SHUTDOWN), 2)
