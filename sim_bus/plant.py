@@ -445,7 +445,7 @@ class ArmPlant:
         ``spin.torque_nm(self, h)`` evaluated at the start of every substep and held over
         it, else zero. The number of substeps is max(min_substeps, ceil(duration_s /
         max_substep_s)); ``min_substeps=1`` lets a short interval (the real-time emulator's
-        remainder before a SYNC's answer) take one substep.
+        stretch from a sampled instant to a SYNC's receipt) take one substep.
         Raises :class:`ModelError` for a negative duration or a non-finite state.
         Tick-safe (no allocation beyond float temporaries).
         """
