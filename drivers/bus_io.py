@@ -274,10 +274,14 @@ def _socketcan_receiver(bus: SocketcanBus, sock: socket.socket) -> Receiver:
     local = socket.MSG_DONTROUTE
 
     def recv(timeout_s: float) -> can.Message | None:
+        # a frame already queued is read at once: one system call, not a select and a read
         try:
-            if timeout_s > 0.0 and not wait(waitable, no_sockets, no_sockets, timeout_s)[0]:
-                return None
-            frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
+            try:
+                frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
+            except BlockingIOError:
+                if timeout_s <= 0.0 or not wait(waitable, no_sockets, no_sockets, timeout_s)[0]:
+                    return None
+                frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
         except BlockingIOError:
             return None
         except OSError as error:
