@@ -120,13 +120,14 @@ which the next pre-advance and sampling instant are scheduled (a first-order tra
 jitter averaged over about eight SYNCs; a SYNC off by a quarter period or more re-anchors
 it)."""
 HANDON_SPIN_S: Final = 100e-6
-"""Real time, the emulator alone in its process: the last stretch before a frame's wire
-time ends, waited for awake instead of asleep (:attr:`ArmEmulator.handon_spin_s`). A
-wake-up from ``select`` comes 30-60 µs late on this project's VM (docs/BENCHMARKS.md); the
-feedback's last TPDO would reach the master that much after its wire time."""
+"""Real time, the emulator alone in its process under SCHED_FIFO: the last stretch before
+a frame's wire time ends, waited for awake instead of asleep
+(:attr:`ArmEmulator.handon_spin_s`). A wake-up from ``select`` comes 30-60 µs late on
+this project's VM (docs/BENCHMARKS.md); the feedback's last TPDO would reach the master
+that much after its wire time."""
 SYNC_SPIN_S: Final = 100e-6
-"""Real time, the emulator alone in its process: how long before a SYNC's expected instant
-it waits for the SYNC awake (:attr:`ArmEmulator.sync_spin_s`). Asleep, the SYNC's
+"""Real time, the emulator alone in its process under SCHED_FIFO: how long before a SYNC's
+expected instant it waits for the SYNC awake (:attr:`ArmEmulator.sync_spin_s`). Asleep, the SYNC's
 handling began 70-80 µs after its receipt at the median on this project's VM (its
 wake-up from ``select``), which was most of the answer time (docs/BENCHMARKS.md)."""
 TIMER_SLACK_NS: Final = 1000
@@ -237,7 +238,7 @@ class ArmEmulator:
         """Real time: how long before a SYNC's expected instant the emulator's thread stops
         sleeping and waits for it awake, until it arrives or is a :data:`SAMPLE_TOLERANCE`
         late (0: it sleeps). Only while the SYNCs come on their grid, and only for an
-        emulator alone in its process (:func:`run_emulator_process` sets
+        emulator alone in its process under SCHED_FIFO (:func:`run_emulator_process` sets
         :data:`SYNC_SPIN_S`): the wait holds the GIL and a CPU."""
         self._sync_on_grid = False
         """Real time: whether the last SYNC came within the tolerance of its instant."""
@@ -245,8 +246,8 @@ class ArmEmulator:
         self.handon_spin_s = 0.0
         """Real time: how long before a frame's wire time ends the emulator's thread stops
         sleeping and waits for it awake (0: it sleeps until then). Only for an emulator
-        alone in its process (:func:`run_emulator_process` sets :data:`HANDON_SPIN_S`):
-        the spin holds the GIL."""
+        alone in its process under SCHED_FIFO (:func:`run_emulator_process` sets
+        :data:`HANDON_SPIN_S`): the spin holds the GIL."""
         self.first_sync_cpu_s: float | None = None
         """Real time: the process's CPU time (``time.process_time``) at the first SYNC."""
         self.applied_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -935,8 +936,9 @@ def run_emulator_process(
         # young objects instead of holding the GIL for milliseconds mid-answer.
         gc.collect()
         gc.freeze()
-        emulator.handon_spin_s = HANDON_SPIN_S
-        emulator.sync_spin_s = SYNC_SPIN_S
+        if sched_fifo_priority > 0:  # a CPU of its own: under SCHED_OTHER a spin takes
+            emulator.handon_spin_s = HANDON_SPIN_S  # the CPU the master needs
+            emulator.sync_spin_s = SYNC_SPIN_S
         cpu_start_s = time.process_time()
         emulator.start()
         if ready_event is not None:
