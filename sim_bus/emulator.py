@@ -15,13 +15,21 @@ Two clocks (:class:`~sim_bus.config.TimingMode`):
 - **realtime**: the plant advances on the wall clock (at every event and at least every
   period) whether or not SYNCs come, so late or missing SYNCs and commands have their
   physical effect. Every frame takes effect at its receipt (the bus's receive timestamp),
-  not when this process gets round to it. A SYNC is answered first: the plant is advanced
-  over the short remainder since the last integration, the drives sample it at the SYNC's
-  instant and pack their TPDOs, and the TPDOs are handed to the bus timing model at once
-  (:attr:`ArmEmulator.answers` logs how long that took). The rest of the period's
-  integration happens off the receive path, at a poll ``PRE_ADVANCE_LEAD`` of a period
-  before the next SYNC is due, under the commands the drives latched at this SYNC (which
-  hold until the next one). Answers are queued in a
+  not when this process gets round to it. A SYNC is answered first: at a poll
+  ``PRE_ADVANCE_LEAD`` of a period before the next SYNC is due (off the receive path),
+  the plant is integrated up to the SYNC's expected instant, under the commands the drives
+  latched at the last SYNC (which hold until the next one), and the drives sample it
+  there (:meth:`ArmEmulator.pre_advance`); the SYNC's instant is the master's grid,
+  tracked over the SYNCs. When the SYNC arrives within :data:`SAMPLE_TOLERANCE` of that
+  instant, the drives pack their TPDOs from that sample and the statusword as it stands,
+  and the TPDOs are handed to the bus timing model at once; only then is the plant
+  brought to the receipt, do the drives' timers run and the RPDOs latch, so a TPDO shows
+  the drive at the SYNC's instant, before the command it latches (a SYNC farther from
+  its instant is sampled at its receipt: ``stats.syncs_sampled_late``).
+  :attr:`ArmEmulator.answers` logs how long the answer took
+  (:attr:`ArmEmulator.grid_answers` for the SYNCs on the grid). An emulator alone in its
+  process waits for a SYNC due within :data:`SYNC_SPIN_S` awake. Lockstep keeps the order
+  latch, sample, send (a lockstep master waits for the answer anyway). Answers are queued in a
   :class:`~sim_bus.bus_timing.TransmitScheduler` and released in arbitration order, each
   at the end of its wire time, counted from the SYNC's receipt plus the drive's
   ``processing_delay_s``; a frame whose wire time has ended by the time the emulator has
@@ -94,17 +102,34 @@ BRAKE_STEP_S: Final = 0.001
 """Longest plant step over which a dynamic brake's torque −b·q̇ is held (b·T/J ≤ 0.011 for
 the three joints: the hold costs about 1 % of the brake's effect per step)."""
 PRE_ADVANCE_LEAD: Final = 0.4
-"""Real time: the period's integration runs this fraction of a period before the next SYNC
-is due, so that on its arrival only the remainder (0.4 ms at 1 kHz plus the SYNC's jitter:
-two RK4 substeps of at most 0.25 ms) is integrated before the answer. At 0.2 (one substep)
-the integration ran where the master's RPDOs are handled, shortly before the next SYNC,
-and a stall of the process during it made the emulator late to that SYNC; 0.4 had fewer
-late feedbacks in the smoke test's layout (docs/BENCHMARKS.md)."""
+"""Real time: the period's integration, up to the next SYNC's expected instant, and the
+drives' samples there run this fraction of a period before that instant
+(:meth:`ArmEmulator.pre_advance`), so that nothing is integrated before a SYNC's answer.
+At 0.2 the integration ran where the master's RPDOs are handled, shortly before the next
+SYNC, and a stall of the process during it made the emulator late to that SYNC; 0.4 had
+fewer late feedbacks in the smoke test's layout (docs/BENCHMARKS.md)."""
+SAMPLE_TOLERANCE: Final = 0.1
+"""Real time: how far (a fraction of the period) a SYNC may arrive from the instant the
+drives sampled the plant for it and still be answered with that sample; farther, they
+sample again at its receipt. The master's SYNC leaves 30-90 µs after its grid instant on
+this project's VM (docs/BENCHMARKS.md), so the sample is taken within about that of the
+SYNC, as a drive whose sampling clock follows the SYNC's mean phase would."""
+SYNC_TRACKING_GAIN: Final = 0.125
+"""Real time: the weight of one SYNC's arrival in the estimate of the master's grid, from
+which the next pre-advance and sampling instant are scheduled (a first-order tracker:
+jitter averaged over about eight SYNCs; a SYNC off by a quarter period or more re-anchors
+it)."""
 HANDON_SPIN_S: Final = 100e-6
-"""Real time, the emulator alone in its process: the last stretch before a frame's wire
-time ends, waited for awake instead of asleep (:attr:`ArmEmulator.handon_spin_s`). A
-wake-up from ``select`` comes 30-60 µs late on this project's VM (docs/BENCHMARKS.md); the
-feedback's last TPDO would reach the master that much after its wire time."""
+"""Real time, the emulator alone in its process under SCHED_FIFO: the last stretch before
+a frame's wire time ends, waited for awake instead of asleep
+(:attr:`ArmEmulator.handon_spin_s`). A wake-up from ``select`` comes 30-60 µs late on
+this project's VM (docs/BENCHMARKS.md); the feedback's last TPDO would reach the master
+that much after its wire time."""
+SYNC_SPIN_S: Final = 100e-6
+"""Real time, the emulator alone in its process under SCHED_FIFO: how long before a SYNC's
+expected instant it waits for the SYNC awake (:attr:`ArmEmulator.sync_spin_s`). Asleep, the SYNC's
+handling began 70-80 µs after its receipt at the median on this project's VM (its
+wake-up from ``select``), which was most of the answer time (docs/BENCHMARKS.md)."""
 TIMER_SLACK_NS: Final = 1000
 """Real time: the emulator process's timer slack (``PR_SET_TIMERSLACK``; Linux's default is
 50 µs), so that a TPDO is handed on within microseconds of the end of its wire time."""
@@ -191,17 +216,38 @@ class ArmEmulator:
         self.answers = AnswerTimes()
         """Real time: per answered SYNC, its receipt to handling and to the last TPDO handed
         to the bus timing model (:mod:`sim_bus.answer_timing`)."""
+        self.grid_answers = AnswerTimes()
+        """Real time: the same for the SYNCs that came on the master's grid (within
+        :data:`SAMPLE_TOLERANCE` of their instant: a job's ticks), without those of the
+        bring-up and the idle supervision, whose pace is irregular by design."""
         self.handons = HandOnLateness()
         """Real time: per TPDO handed on, how long after the end of its wire time."""
         self._next_poll_s = 0.0
         """Real time: emulator-clock time of the next poll (timers and the integration)."""
+        self._sampled_for_s = -math.inf
+        """Real time: the SYNC instant the drives last sampled the plant for (-inf: none
+        since the last SYNC)."""
+        self._sync_due_s = -math.inf
+        """Real time: the instant the next SYNC is expected at (the master's grid as
+        tracked over the SYNCs: :data:`SYNC_TRACKING_GAIN`)."""
+        self._answered_wall_s = 0.0
+        """Real time: ``time.time()`` when the last SYNC's TPDOs were queued."""
         self._last_event_s = 0.0
         """Real time: the latest event time handed to the drives (event times never go back)."""
+        self.sync_spin_s = 0.0
+        """Real time: how long before a SYNC's expected instant the emulator's thread stops
+        sleeping and waits for it awake, until it arrives or is a :data:`SAMPLE_TOLERANCE`
+        late (0: it sleeps). Only while the SYNCs come on their grid, and only for an
+        emulator alone in its process under SCHED_FIFO (:func:`run_emulator_process` sets
+        :data:`SYNC_SPIN_S`): the wait holds the GIL and a CPU."""
+        self._sync_on_grid = False
+        """Real time: whether the last SYNC came within the tolerance of its instant."""
+        self._tolerance_s = SAMPLE_TOLERANCE * cfg.period_s
         self.handon_spin_s = 0.0
         """Real time: how long before a frame's wire time ends the emulator's thread stops
         sleeping and waits for it awake (0: it sleeps until then). Only for an emulator
-        alone in its process (:func:`run_emulator_process` sets :data:`HANDON_SPIN_S`):
-        the spin holds the GIL."""
+        alone in its process under SCHED_FIFO (:func:`run_emulator_process` sets
+        :data:`HANDON_SPIN_S`): the spin holds the GIL."""
         self.first_sync_cpu_s: float | None = None
         """Real time: the process's CPU time (``time.process_time``) at the first SYNC."""
         self.applied_torque_nm: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -346,17 +392,14 @@ class ArmEmulator:
                 with self.lock:
                     self.deliver_due(now)
                     if now >= self._next_poll_s:
-                        # off the receive path: the integration up to PRE_ADVANCE_LEAD
-                        # of a period before the next SYNC, under the commands latched at the
-                        # last one, and the drives' timers
-                        now = self._event_time(now)
-                        self._advance_to(now)
-                        self._poll(now)
-                        self._flush(now)
-                        period = self._period()
-                        next_poll = self._next_poll_s + period
-                        self._next_poll_s = next_poll if next_poll > now else now + period
+                        now = self.pre_advance(now)
                     wake = self._next_poll_s
+                    if self.sync_spin_s > 0.0 and self._sync_on_grid:
+                        due = self._sampled_for_s  # -inf unless a sample waits for its SYNC
+                        if due - self.sync_spin_s <= now <= due + self._tolerance_s:
+                            wake = now  # the SYNC is due within the spin: wait awake
+                        elif now < due - self.sync_spin_s:
+                            wake = min(wake, due - self.sync_spin_s)
                     event = self.scheduler.next_event_s(now)
                     frame_next = event is not None and event <= wake
                     if frame_next:
@@ -422,6 +465,33 @@ class ArmEmulator:
             tau3 = j3.applied_torque_nm(plant.qd3) if j3 is not None else 0.0
             plant.advance(duration_s, tau1, tau2, tau3, min_substeps=min_substeps)
         self.applied_torque_nm = (tau1, tau2, plant.last_tau3_nm)
+
+    def pre_advance(self, now_s: float) -> float:
+        """Real time, off the receive path, :data:`PRE_ADVANCE_LEAD` of a period before the
+        next SYNC is due: integrate the plant up to that SYNC's expected instant under the
+        commands the drives latched at the last one (they hold until the next), let the
+        drives sample it there (their TPDOs are packed from it when the SYNC comes:
+        :meth:`_answer_sync`), and run the drives' timers at ``now_s``. Schedules the next
+        poll a period on. Returns the event time used. Tick-safe (the emulator's thread, under
+        :attr:`lock`; public for thread-less tests and benchmarks)."""
+        now = self._event_time(now_s)
+        period = self._period()
+        sync_due_s = self._next_poll_s + PRE_ADVANCE_LEAD * period
+        self._sync_due_s = sync_due_s
+        if sync_due_s > now:
+            self._advance_to(sync_due_s)
+            plant = self.plant
+            for drive in self.drives:
+                drive.read_actuals(plant)
+            self._sampled_for_s = sync_due_s
+        else:  # the SYNC is overdue (this process was not running): it samples on arrival
+            self._advance_to(now)
+            self._sampled_for_s = -math.inf
+        self._poll(now)
+        self._flush(now)
+        next_poll = self._next_poll_s + period
+        self._next_poll_s = next_poll if next_poll > now else now + period
+        return now
 
     def _advance_to(self, t_s: float, min_substeps: int = 2) -> None:
         dt = t_s - self.plant.t_s
@@ -503,7 +573,11 @@ class ArmEmulator:
             self._dispatch(cob, data, now)
             self._flush(now)
             if is_sync and self.realtime and received > 0.0:
-                self.answers.record(handled_wall - received, time.time() - received)
+                wake_s = handled_wall - received
+                answer_s = self._answered_wall_s - received
+                self.answers.record(wake_s, answer_s)
+                if self._sync_on_grid:
+                    self.grid_answers.record(wake_s, answer_s)
 
     def _dispatch(self, cob: int, data: bytes | bytearray, now: float) -> None:
         if self._routes_dirty:
@@ -530,15 +604,11 @@ class ArmEmulator:
             self._rebuild_routes()
 
     def _on_sync(self, cob: int, now: float, counter: int = 0) -> None:
-        if not self.realtime:
-            now = self._lock_base_s + self._lock_k * self._lock_period_s
-            self.now_s = now
-        else:
-            if self.first_sync_cpu_s is None:
-                self.first_sync_cpu_s = time.process_time()
-            # the remainder since the last poll's integration (PRE_ADVANCE_LEAD of a period)
-            self._advance_to(now, min_substeps=1)
-            self._next_poll_s = now + (1.0 - PRE_ADVANCE_LEAD) * self._period()
+        if self.realtime:
+            self._answer_sync(cob, now, counter)
+            return
+        now = self._lock_base_s + self._lock_k * self._lock_period_s
+        self.now_s = now
         self.stats.close_tick(now)
         self._poll(now)
         plant = self.plant
@@ -551,16 +621,62 @@ class ArmEmulator:
             # the truth is handed on while that master is in the tick of this SYNC.
             self.on_sync_truth(self._truth(now))
         self._flush(now)
-        if not self.realtime:
-            period = self._period()
-            if period != self._lock_period_s:
-                self._lock_base_s = now
-                self._lock_k = 0
-                self._lock_period_s = period
-            self._advance(period)
-            self._lock_k += 1
-            # frames received before the next SYNC are stamped with the time of this one
-            self.now_s = now
+        period = self._period()
+        if period != self._lock_period_s:
+            self._lock_base_s = now
+            self._lock_k = 0
+            self._lock_period_s = period
+        self._advance(period)
+        self._lock_k += 1
+        # frames received before the next SYNC are stamped with the time of this one
+        self.now_s = now
+
+    def _answer_sync(self, cob: int, now: float, counter: int) -> None:
+        """Real time: answer a SYNC received at ``now`` first, then let it act.
+
+        The drives sampled the plant at the SYNC's expected instant (:meth:`pre_advance`);
+        if it arrived within :data:`SAMPLE_TOLERANCE` of a period of that instant, their
+        TPDOs are packed from that sample and queued at once, with nothing integrated
+        before. Otherwise (a late SYNC, or no pre-advance since the last one) the plant is
+        integrated to the receipt and sampled there first (``stats.syncs_sampled_late``).
+        Then the plant is brought to the receipt, the drives' timers run, the RPDOs latch,
+        and the next poll is scheduled from the SYNC's instant on the master's grid, which
+        is tracked over the SYNCs (:data:`SYNC_TRACKING_GAIN`). Tick-safe.
+        """
+        if self.first_sync_cpu_s is None:
+            self.first_sync_cpu_s = time.process_time()
+        period = self._period()
+        plant = self.plant
+        drives = self.drives
+        expected = self._sampled_for_s
+        tolerance = SAMPLE_TOLERANCE * period
+        self._tolerance_s = tolerance
+        self._sync_on_grid = on_grid = abs(now - expected) <= tolerance
+        if not on_grid:
+            self._advance_to(now, min_substeps=1)
+            for drive in drives:
+                drive.read_actuals(plant)
+            self.stats.syncs_sampled_late += 1
+        for drive in drives:
+            if not drive.bus_off and drive.sync_cob == cob:
+                drive.answer_sync(counter)
+        self._flush(now)
+        self._answered_wall_s = time.time()
+        self._sampled_for_s = -math.inf
+        # what the SYNC does to the drives, after the answer
+        self._advance_to(now, min_substeps=1)
+        offset = now - self._sync_due_s
+        grid_s = now - offset * (1.0 - SYNC_TRACKING_GAIN) if abs(offset) < 0.25 * period else now
+        self._next_poll_s = grid_s + (1.0 - PRE_ADVANCE_LEAD) * period
+        self.stats.close_tick(now)
+        self._poll(now)
+        for drive in drives:
+            if not drive.bus_off and drive.sync_cob == cob:
+                drive.latch_sync(now, plant)
+        self.sync_count += 1
+        if self.on_sync_truth is not None:
+            self.on_sync_truth(self._truth(now))
+        self._flush(now)
 
     def _poll(self, now: float) -> None:
         if self._delayed:
@@ -820,7 +936,9 @@ def run_emulator_process(
         # young objects instead of holding the GIL for milliseconds mid-answer.
         gc.collect()
         gc.freeze()
-        emulator.handon_spin_s = HANDON_SPIN_S
+        if sched_fifo_priority > 0:  # a CPU of its own: under SCHED_OTHER a spin takes
+            emulator.handon_spin_s = HANDON_SPIN_S  # the CPU the master needs
+            emulator.sync_spin_s = SYNC_SPIN_S
         cpu_start_s = time.process_time()
         emulator.start()
         if ready_event is not None:
@@ -856,6 +974,7 @@ def _process_summary(emulator: ArmEmulator, cpu_start_s: float) -> dict[str, flo
     summary = {
         **emulator.stats.summary(),
         **emulator.answers.summary_us(),
+        **emulator.grid_answers.summary_us(prefix="grid_"),
         **emulator.handons.summary_us(),
         "cpu_s": round(cpu_end_s - cpu_start_s, 3),
     }
