@@ -7,7 +7,9 @@ whatever shares it with the drives (the in-process emulator), and then:
 * :func:`drive_session` builds the drive protocol on that bus, warms the libraries up and
   freezes the heap (so that a job's first tick pays for neither), brings the drives up and
   yields a :class:`DriveSession`; on exit it shuts the drives down (the bus stays open);
-* :func:`run_job` runs one job in it: it measures where the arm is with a few supervised
+* :func:`run_job` runs one job in it: it enables the drives if the previous job's normal
+  end left them disabled (:meth:`daemon.tick_loop.TickLoop.enable_after_servo_off`),
+  measures where the arm is with a few supervised
   exchanges, builds the job and opens its recording on a helper thread while this thread
   keeps the drives supervised (:func:`supervised`), then runs the job on the tick loop,
   inside the session's ``around_job`` context (the composition's co-scheduling), and
@@ -147,6 +149,7 @@ def run_job(
     proto = sess.protocol
     period = sess.site.tick.period_s
     lockstep = sess.site.tick.clock is TickClock.LOCKSTEP
+    sess.loop.enable_after_servo_off()  # the previous job's normal end disabled them
     measure_exchanges(proto, period, lockstep=lockstep)
     q_now = (
         proto.positions_rad[sess.site.joint_drive(0).joint_index],

@@ -1,7 +1,8 @@
 """Bringing the drives back after a fault, a stop now or a controlled stop, before the next job.
 
 After a fault (or ``smdob stop --now``) the drives are quick-stopped and disabled; after a
-controlled stop they are disabled once the torque is ramped off. Disabled, the joints are
+controlled stop, and after a job's normal end, they are disabled once the arm is back at
+rest under control and the torque is ramped off. Disabled, the joints are
 braked by the motors' dynamic brakes (docs/MODEL.md §12), and the spin link, stopped on
 its drive's quick stop ramp, by its own. Before the next job the daemon
 (:mod:`daemon.service`):
@@ -16,6 +17,10 @@ its drive's quick stop ramp, by its own. Before the next job the daemon
 2. resets the faults and enables the drives (:func:`reset_and_enable`), up to
    :data:`RECOVERY_ATTEMPTS` times, waiting :data:`RECOVERY_BACKOFF_S` between attempts
    while the drives stay supervised.
+
+After a normal end there is no fault to reset: the daemon waits for rest the same way and
+enables the drives, but gives the wait up as soon as a job is queued (``give_up``): that
+job's start enables them (:class:`daemon.tick_loop.TickLoop`), so that it starts at once.
 
 ``idle_for(seconds)`` is the caller's supervision (``service_idle`` for that long). A
 speed is differenced over the SYNCs the master sent in the window (``syncs_sent`` times
@@ -111,15 +116,17 @@ def wait_for_rest(
     speed_rad_s: float = ENABLE_SPEED_RAD_S,
     hold_s: float = REST_HOLD_S,
     period_s: float | None = None,
+    give_up: Callable[[], bool] | None = None,
 ) -> float | None:
     """Supervise until every joint of ``joint_indices`` has been slower than
     ``speed_rad_s`` in every window for ``hold_s``; returns the seconds waited, or None if
-    the arm still moved after ``timeout_s``. All three are of the drives' time (see
-    :func:`joint_speeds_rad_s`; ``period_s`` is the SYNC period): in lockstep on a loaded
-    machine the wall clock runs ahead of it."""
+    the arm still moved after ``timeout_s`` or ``give_up()`` (asked before every window)
+    turned true. All three are of the drives' time (see :func:`joint_speeds_rad_s`;
+    ``period_s`` is the SYNC period): in lockstep on a loaded machine the wall clock runs
+    ahead of it."""
     waited = 0.0
     still_s = 0.0
-    while True:
+    while give_up is None or not give_up():
         speeds, dt = _window(protocol, joint_indices, idle_for, REST_SAMPLE_S, period_s)
         still_s = still_s + dt if max(speeds) < speed_rad_s else 0.0
         waited += dt
@@ -127,6 +134,7 @@ def wait_for_rest(
             return waited
         if waited >= timeout_s:
             return None
+    return None
 
 
 def reset_and_enable(

@@ -10,7 +10,9 @@ Threads (each with one job):
   (:func:`daemon.job_runner.run_job`, then the tick loop). After a fault or either
   stop (which leave the drives disabled, dynamically braked) it recovers the drives at
   once (:mod:`daemon.recovery`: wait for rest, then ``fault_reset`` and ``enable`` with
-  retries); the control objects of
+  retries); after a job's normal end (the drives disabled too, the servo off) it waits
+  for rest and enables them, unless a job is queued, whose start enables them; the
+  control objects of
   every job are built from the measured posture (``build_job`` and
   ``ControlStep.reset``). If the drives cannot be brought up or recovered, the daemon
   goes ``unavailable``, refuses jobs with the reason and retries.
@@ -197,6 +199,9 @@ class Service:
         self._session: DriveSession | None = None
         self._needs_recovery = False
         self._recover_before_job = False
+        self._settling = False
+        """The last job ended normally, its drives disabled (servo off, braked): they are
+        enabled once the arm is at rest (:meth:`_settle`), or by the next job's start."""
         self._grace_until = 0.0
         self._grace_counter = 0
         self._shutdown = threading.Event()
@@ -360,6 +365,7 @@ class Service:
                 self._loop = sess.loop
                 self._needs_recovery = False
                 self._recover_before_job = False
+                self._settling = False
                 self._set_state(DaemonState.IDLE, "drives enabled, zero torque")
                 self._ready.set()
                 self._serve(sess)
@@ -408,7 +414,7 @@ class Service:
                 self._idle_events(proto.poll_events())
             if self._idle_hook is not None:
                 self._idle_hook()
-            if self._needs_recovery or not _all_enabled(proto):
+            if self._needs_recovery or not (self._settling or _all_enabled(proto)):
                 self._recover(proto)  # at once: a queued job then finds the drives ready
                 self._set_state(DaemonState.IDLE, "drives recovered, zero torque")
                 next_t = monotonic()
@@ -419,6 +425,10 @@ class Service:
                     self._run_one(sess, item)
                     next_t = monotonic()
                     continue
+            elif self._settling:
+                self._settle(proto)
+                next_t = monotonic()
+                continue
             next_t += period
             delay = next_t - monotonic()
             if delay > 0.0:
@@ -491,6 +501,33 @@ class Service:
             attempts=attempts,
         )
 
+    def _settle(self, proto: DriveProtocol) -> None:
+        """After a job's normal end (servo off): supervise until the arm is at rest
+        (:func:`daemon.recovery.wait_for_rest`), then enable the drives at zero torque.
+        A queued job ends the wait at once (its start enables the drives); a drive that
+        cannot be enabled makes the daemon recover them. Not a recovery: no fault."""
+        self._set_state(DaemonState.IDLE, "the arm coming to rest (drives disabled, braked)")
+        with self._blocking():
+            waited = wait_for_rest(
+                proto,
+                range(proto.n_joints),
+                self._idle_for,
+                period_s=self.site.tick.period_s,
+                give_up=lambda: self.queue.pending or self._shutdown.is_set(),
+            )
+            if self.queue.pending or self._shutdown.is_set():
+                return
+            self._settling = False
+            if waited is None:
+                self.log.warning("the arm still moved when the drives were enabled")
+            try:
+                proto.enable()
+            except (SmdobError, OSError) as exc:
+                self._needs_recovery = True
+                self.last_fault = f"enabling the drives after the job failed: {exc}"
+                return
+        self._set_state(DaemonState.IDLE, "drives enabled, zero torque")
+
     def note_drive_fault(self, event: DriveEvent) -> None:
         """Keep a drive's fault for ``status`` (node, name, kind, code, text; ``cleared``
         once a recovery has reset it); the last :data:`MAX_DRIVE_FAULTS` are kept."""
@@ -517,6 +554,7 @@ class Service:
             except _Unrecoverable as exc:
                 self.queue.refuse(item, str(exc))
                 raise
+        self._settling = False  # the job's start enables the drives (TickLoop)
         self._set_state(DaemonState.RUNNING, f"job {record.id} {record.name}")
         self.log.info("job started", job=record.id, name=record.name, file=record.file)
         metadata = self._metadata(item)
@@ -547,6 +585,8 @@ class Service:
         if outcome.status is JobStatus.FAULTED:
             self._needs_recovery = True
             self.last_fault = reason
+        elif outcome.status is JobStatus.COMPLETED and sess.loop.braked_after_job:
+            self._settling = True  # servo off at the end: enabled once the arm is at rest
         elif not _all_enabled(proto):  # a stop: disabled (a stop now: quick-stopped first)
             self._needs_recovery = True
             self.last_fault = f"job {record.id} {reason}"

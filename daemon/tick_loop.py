@@ -57,7 +57,7 @@ from daemon.tick_record import RecordStage
 from daemon.tick_safety import SafetyStage
 from daemon.tick_state import TickState
 from daemon.tick_write import WriteStage
-from drivers.base import DriveEvent, DriveProtocol
+from drivers.base import DriveEvent, DriveProtocol, DriveState
 from hilcore.errors import BusError
 
 __all__ = [
@@ -159,6 +159,10 @@ class TickLoop:
         self._sched_probe = ThreadSchedProbe()
         self.fault_events: list[DriveEvent] = []
         """The drives' fault events of the current (else the last) job."""
+        self.braked_after_job = False
+        """Whether the last job ended normally and left the drives disabled (servo off:
+        their dynamic brakes stop the hanging arm): the next job enables them at its start
+        (:meth:`enable_after_servo_off`), unless the daemon has done so meanwhile."""
 
     # Read by other threads (status, progress, the watchdog) while the tick writes: each
     # reads the running job's state, nothing is written per tick for them.
@@ -339,6 +343,7 @@ class TickLoop:
         """The job's ticks: start the spin, build the stages, tick until the end or a fault."""
         proto = self.protocol
         i1, i2, _ = self.joint_indices
+        self.enable_after_servo_off()
         # Start: spin link 3, zero torque on joints 1–2, the filter at the measured posture.
         proto.spin(True)
         proto.command_torque_nm[i1] = 0.0
@@ -380,7 +385,8 @@ class TickLoop:
             if p.phases.stopping:
                 outcome.status = JobStatus.STOPPED
                 outcome.reason = "stopped by the operator"
-                self._servo_off(recorder)
+            self._servo_off(recorder)
+            self.braked_after_job = not p.phases.stopping
         return outcome
 
     def _ticks(self, p: _Pipeline, stop: StopFlag, can_tap: _CanTap | None) -> None:
@@ -472,17 +478,33 @@ class TickLoop:
                 )
 
     def _servo_off(self, recorder: Recorder | None) -> None:
-        """The end of a controlled stop: the torque is ramped off, now the drives are
-        disabled, so that their dynamic brakes bring the hanging arm to rest (at zero
-        torque it would swing on, undamped); the daemon enables them again once it is at
-        rest (:mod:`daemon.recovery`). Blocking; after the job's last tick."""
+        """The end of a job or of a controlled stop: the arm is back at rest under control
+        and the torque ramped off, now the drives are disabled, so that their dynamic brakes
+        bring the hanging arm to rest (at zero torque it would swing on, undamped, with
+        whatever motion the controller left: 0.11 rad/s on joint 2 after the 1 rad step).
+        The daemon enables them again once the arm is at rest (:mod:`daemon.recovery`), or
+        the next job at its start. Blocking; after the job's last tick."""
         try:
             self.protocol.disable()
         except Exception as exc:  # the job is over either way; recovery will see the states
             if recorder is not None:
                 recorder.event(
-                    LogLevel.ERROR, f"disable after the stop failed: {exc}", name="smdob.safety"
+                    LogLevel.ERROR, f"disable after the job failed: {exc}", name="smdob.safety"
                 )
+
+    def enable_after_servo_off(self) -> None:
+        """Enable the drives (zero torque) if the previous job's normal end disabled them
+        and nobody enabled them since; a drive in fault is left for the first tick's state
+        check to report. The job runner calls it before it measures the arm's posture;
+        :meth:`run_job` again (then a no-op) for callers that do not. Blocking; before the
+        job's first tick, not inside it."""
+        if not self.braked_after_job:
+            return
+        self.braked_after_job = False
+        states = self.protocol.states
+        if DriveState.FAULT in states or all(s is DriveState.ENABLED for s in states):
+            return
+        self.protocol.enable()
 
     def _safe_state(self, recorder: Recorder | None) -> None:
         """Zero torque, quick stop, disable — each attempted even if the one before failed."""

@@ -399,9 +399,11 @@ class FaultRun:
 
 
 def prepare(rig_: Rig, job: JobConfig) -> BuiltJob:
-    """What ``daemon.job_runner.run_job`` does before a job: a few idle exchanges to
-    measure where the arm is, then the job built from the measured posture."""
+    """What ``daemon.job_runner.run_job`` does before a job: the drives enabled if the
+    previous job's normal end disabled them, a few idle exchanges to measure where the arm
+    is, then the job built from the measured posture."""
     proto = rig_.sess.drives.protocol
+    rig_.sess.drives.loop.enable_after_servo_off()
     for _ in range(3):
         proto.begin_tick()
         proto.collect_feedback(time.monotonic() + 0.5)

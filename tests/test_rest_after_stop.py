@@ -27,17 +27,19 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
-from fault_harness import FaultRun, rig, run, step_job, stopped_step
+from fault_harness import FaultRun, Rig, rig, run, step_job, stopped_step
+from rest_harness import CASES, measure
 from service_harness import Harness, running_service, wait_for, write_job
 
 from daemon import client
 from daemon.stop_request import StopKind
 from daemon.tick_loop import SPIN_UP_S
+from daemon.tick_outcome import JobStatus
 from drivers.cia402.objects import Cia402State, cob_tpdo1
 from hilcore.errors import DriveFault
 from sim_bus.drive import QUICK_STOP_DECEL_REV_S2, SPIN_STOPPED_RAD_S
@@ -143,6 +145,23 @@ class TruthLog:
                     return t
         return None
 
+    def last_torque_s(self, after_s: float) -> float:
+        """The last SYNC after ``after_s`` with torque on joints 1-2 (a job's end)."""
+        with self.lock:
+            return max(
+                t
+                for t, tau in zip(self.t_s, self.tau_nm, strict=True)
+                if t >= after_s and tau != (0.0, 0.0)
+            )
+
+    def enabled_again_s(self, after_s: float) -> float | None:
+        """The first SYNC after ``after_s`` at which every drive is in operation enabled."""
+        with self.lock:
+            for t, states in zip(self.t_s, self.states, strict=True):
+                if t >= after_s and all(s is Cia402State.OPERATION_ENABLED for s in states):
+                    return t
+        return None
+
     def settled_s(self, released_s: float, to_s: float) -> float:
         """Seconds from ``released_s`` to the last SYNC (up to ``to_s``) not at rest."""
         late = self.moving(released_s, to_s)
@@ -209,23 +228,38 @@ def _stop_or_fault(
         with emulator.lock:
             enabled_s = emulator.now_s
         emulator.faults.clear()
-        released = truth.released_s(acted_s)
-        # watched at least 1 s past the 2 s, and 1 s past the drives' enable
-        end = max(enabled_s, released + REST_WITHIN_S) + HOLD_AFTER_ENABLE_S
-        wait_for(lambda: truth.last_t_s() >= end, 60.0, "idle SYNCs")
-        moving = truth.moving(released + REST_WITHIN_S, end)
-        run_s = truth.torque_from_s(submitted_s)
-        assert not moving, (
-            f"not at rest 2 s after the release at t = {released:.3f} s "
-            f"(torque on from t = {run_s}): "
-            f"{len(moving)} SYNCs up to t = {end:.3f} s with a link at >= {REST_RAD_S} rad/s, "
-            f"the first {moving[:2]}, the largest {max(max(v) for _, v in moving):.3f} rad/s; "
-            f"at rest {truth.settled_s(released, end):.3f} s after the release"
+        _assert_at_rest_then_next_job(
+            h, tmp_path, truth, truth.released_s(acted_s), enabled_s, submitted_s
         )
-        assert enabled_s > released  # the drives were enabled again (recovered) meanwhile
-        again = client.submit(h.socket, write_job(tmp_path, "next", 0.3))
-        after = h.wait_job_done(str(again["job"]["id"]), timeout_s=60.0)  # type: ignore[index]
-        assert after["state"] == "completed", after
+
+
+def _assert_at_rest_then_next_job(
+    h: Harness,
+    tmp_path: Path,
+    truth: TruthLog,
+    released: float,
+    enabled_s: float,
+    submitted_s: float,
+) -> None:
+    """Every link at rest from 2 s after ``released`` until 1 s after the later of that
+    and ``enabled_s`` (when the drives were seen enabled again); then a next job
+    completes."""
+    # watched at least 1 s past the 2 s, and 1 s past the drives' enable
+    end = max(enabled_s, released + REST_WITHIN_S) + HOLD_AFTER_ENABLE_S
+    wait_for(lambda: truth.last_t_s() >= end, 60.0, "idle SYNCs")
+    moving = truth.moving(released + REST_WITHIN_S, end)
+    run_s = truth.torque_from_s(submitted_s)
+    assert not moving, (
+        f"not at rest 2 s after the release at t = {released:.3f} s "
+        f"(torque on from t = {run_s}): "
+        f"{len(moving)} SYNCs up to t = {end:.3f} s with a link at >= {REST_RAD_S} rad/s, "
+        f"the first {moving[:2]}, the largest {max(max(v) for _, v in moving):.3f} rad/s; "
+        f"at rest {truth.settled_s(released, end):.3f} s after the release"
+    )
+    assert enabled_s > released  # the drives were enabled again (recovered) meanwhile
+    again = client.submit(h.socket, write_job(tmp_path, "next", 0.3))
+    after = h.wait_job_done(str(again["job"]["id"]), timeout_s=60.0)  # type: ignore[index]
+    assert after["state"] == "completed", after
 
 
 @pytest.mark.parametrize("kind", list(FAULTS))
@@ -244,6 +278,36 @@ def test_after_each_fault_the_arm_is_at_rest_within_2_s_and_the_next_job_runs(
     _stop_or_fault(tmp_path, inject, "spin_up")
 
 
+def test_after_a_normal_end_the_arm_is_braked_to_rest_and_the_next_job_runs(
+    tmp_path: Path,
+) -> None:
+    """The step run to its end: the drives are disabled once the torque is ramped off at
+    the rest posture (servo off, as at a controlled stop's end), so that the dynamic
+    brakes take out what motion the controller left; the daemon enables them again once
+    the arm is at rest, without a recovery. Before, they stayed enabled at zero torque,
+    and joint 2 swung on at 0.11 rad/s, undamped, 5 s after the end."""
+    with running_service(tmp_path) as h:
+        emulator = _emulator(h)
+        truth = TruthLog()
+        truth.attach(emulator)
+        with emulator.lock:
+            submitted_s = emulator.now_s
+        job = client.submit(h.socket, write_job(tmp_path, "step", 1.5, q_target=("-pi/2 + 1", "1")))
+        record = h.wait_job_done(str(job["job"]["id"]), timeout_s=60.0)  # type: ignore[index]
+        assert record["state"] == "completed", record
+        ended_s = truth.last_torque_s(submitted_s)
+        released = truth.released_s(ended_s)
+        assert released - ended_s < 0.1, (ended_s, released)  # disabled once the torque is off
+        wait_for(
+            lambda: truth.enabled_again_s(released) is not None, 60.0, "the drives enabled again"
+        )
+        enabled_s = truth.enabled_again_s(released)
+        assert enabled_s is not None
+        wait_for(lambda: client.status(h.socket)["state"] == "idle", 10.0, "idle")
+        assert _recoveries(h) == 0  # no fault, nothing to recover
+        _assert_at_rest_then_next_job(h, tmp_path, truth, released, enabled_s, submitted_s)
+
+
 @pytest.mark.parametrize("now", [False, True], ids=["controlled", "now"])
 def test_after_either_stop_the_arm_is_at_rest_within_2_s_and_the_next_job_runs(
     now: bool, tmp_path: Path
@@ -252,6 +316,47 @@ def test_after_either_stop_the_arm_is_at_rest_within_2_s_and_the_next_job_runs(
         client.stop(h.socket, now=now)
 
     _stop_or_fault(tmp_path, stop)
+
+
+# --------------------------------------------------------------------------------------
+# from the raised posture (tests/rest_harness: the master, the tick loop and the recovery)
+# --------------------------------------------------------------------------------------
+
+RAISED_FALL_S = 2.6
+"""Bound on the time to rest of the arm released at rest 1 rad up with its power stages
+off (a stop now, every fault): braked by its motors' windings alone it takes 2.46 s
+(docs/MODEL.md §12), so issue 11's 2 s is missed there; the bound catches a brake that
+weakens or a drive that lets the arm swing on."""
+RAISED_CASES = [name for name in CASES if name.endswith("_raised")]
+
+
+@pytest.fixture(scope="module")
+def raised_rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
+    """One rig for the raised cases: each ends with the drives recovered and enabled."""
+    with rig("virtual", tmp_path_factory.mktemp("raised")) as arm:
+        yield arm
+
+
+@pytest.mark.parametrize("case", RAISED_CASES)
+def test_from_the_raised_posture_the_arm_comes_to_rest_and_the_next_job_runs(
+    case: str, raised_rig: Rig
+) -> None:
+    """Stopped or faulted 1.0 s into the step, the arm held at its target 1 rad up: a
+    controlled stop brings it down under control (at rest within 2 s); a stop now or a
+    fault drops it, braked, within :data:`RAISED_FALL_S`. Then the drives are enabled at
+    rest and the next job completes."""
+    arm = raised_rig
+    figures = measure(arm, CASES[case])
+    controlled = case.startswith("stop_controlled")
+    bound = REST_WITHIN_S if controlled else RAISED_FALL_S
+    assert figures.settle_s <= bound, figures
+    if not controlled:
+        assert figures.settle_s > REST_WITHIN_S, figures  # the miss, as documented
+    assert figures.peak_rad_s > REST_RAD_S, figures  # released in motion or falling
+    assert figures.waited_s is not None, figures
+    assert figures.after_enable_rad_s < REST_RAD_S, figures
+    again = run(arm, step_job(arm.site, 0.2, name="after_raised"))
+    assert again.outcome.status is JobStatus.COMPLETED, again.outcome
 
 
 # --------------------------------------------------------------------------------------
