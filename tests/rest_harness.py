@@ -41,8 +41,6 @@ RUN_TICK = 500
 """Job tick of t = 0 (after the 0.5 s spin-up; the step needs no approach)."""
 AT_TICK = RUN_TICK + 100
 """0.1 s into the step."""
-RAISED_TICK = RUN_TICK + 1000
-"""1.0 s into the step: the arm held at its target."""
 HOLD_AFTER_ENABLE_S = 1.0
 
 Case = Callable[[Rig], FaultRun]
@@ -96,18 +94,27 @@ FAULTS: dict[str, Callable[[int], list[FaultAt]]] = {
 """The injected faults of tests/test_rest_after_stop.py, given the job tick at which each
 is to be detected."""
 
-CASES: dict[str, Case] = {
-    "stop_controlled": lambda arm: stopped_step(arm, StopKind.CONTROLLED, 0.1),
-    "stop_now": lambda arm: stopped_step(arm, StopKind.NOW, 0.1),
-    **{name: _fault(faults(AT_TICK)) for name, faults in FAULTS.items()},
-    "normal_end": _fault([], 1.5),
-    "stop_controlled_raised": lambda arm: stopped_step(arm, StopKind.CONTROLLED, 1.0),
-    "stop_now_raised": lambda arm: stopped_step(arm, StopKind.NOW, 1.0),
-    **{f"{name}_raised": _fault(faults(RAISED_TICK), 1.5) for name, faults in FAULTS.items()},
-}
-"""Every case by name: released 0.1 s into the step, at the normal end of a 1.5 s step
-(the drives disabled once the torque is ramped off at the rest posture), or
-(``*_raised``) 1.0 s into it, the arm held at the step's target."""
+
+def make_cases(raised_at_s: float = 1.0) -> dict[str, Case]:
+    """Every case by name: released 0.1 s into the step, at the normal end of a 1.5 s step
+    (the drives disabled once the torque is ramped off at the rest posture), or
+    (``*_raised``) ``raised_at_s`` into it, the arm held at the step's target (1.0 s: it
+    has settled there; link 3 turns once per 0.1 s, so 1.00-1.09 s release it at every
+    phase)."""
+    raised_tick = RUN_TICK + round(raised_at_s * 1000.0)  # the embedded site's 1 kHz
+    return {
+        "stop_controlled": lambda arm: stopped_step(arm, StopKind.CONTROLLED, 0.1),
+        "stop_now": lambda arm: stopped_step(arm, StopKind.NOW, 0.1),
+        **{name: _fault(faults(AT_TICK)) for name, faults in FAULTS.items()},
+        "normal_end": _fault([], 1.5),
+        "stop_controlled_raised": lambda arm: stopped_step(arm, StopKind.CONTROLLED, raised_at_s),
+        "stop_now_raised": lambda arm: stopped_step(arm, StopKind.NOW, raised_at_s),
+        **{f"{name}_raised": _fault(faults(raised_tick), 1.5) for name, faults in FAULTS.items()},
+    }
+
+
+CASES: dict[str, Case] = make_cases()
+"""The cases of :func:`make_cases` with the raised ones released 1.0 s into the step."""
 
 
 def _idle_for(arm: Rig) -> Callable[[float], None]:
@@ -131,8 +138,9 @@ class RestFigures:
     settle_s: float
     """From the release to the last SYNC at which some link moved at REST_SPEED_RAD_S or
     more (0: at rest from the release on)."""
-    peak_rad_s: float
-    """The largest |q̇| of any link from the release on, before the drives were enabled."""
+    peak_arm_rad_s: float
+    """The largest |q̇1|, |q̇2| from the release on, before the drives were enabled (link 3
+    left out: it is still spinning down at the release of a stop now or a fault)."""
     waited_s: float | None
     """The wait for rest before the drives were enabled again (None: it timed out)."""
     after_enable_rad_s: float
@@ -160,7 +168,7 @@ def measure(arm: Rig, case: Case) -> RestFigures:
     for r in log:
         speed = max(abs(v) for v in r.qd_rad_s)
         if released <= r.index < enabled:
-            peak = max(peak, speed)
+            peak = max(peak, abs(r.qd_rad_s[0]), abs(r.qd_rad_s[1]))
         if r.index >= released and speed >= REST_SPEED_RAD_S:
             last_moving = r.index + 1
         if enabled <= r.index < enabled + n:

@@ -352,7 +352,7 @@ def test_from_the_raised_posture_the_arm_comes_to_rest_and_the_next_job_runs(
     assert figures.settle_s <= bound, figures
     if not controlled:
         assert figures.settle_s > REST_WITHIN_S, figures  # the miss, as documented
-    assert figures.peak_rad_s > REST_RAD_S, figures  # released in motion or falling
+    assert figures.peak_arm_rad_s > REST_RAD_S, figures  # released in motion or falling
     assert figures.waited_s is not None, figures
     assert figures.after_enable_rad_s < REST_RAD_S, figures
     again = run(arm, step_job(arm.site, 0.2, name="after_raised"))
