@@ -7,7 +7,10 @@ Each tick runs stages built before the job, as ros2_control's read â†’ update â†
   the overrun budget turns too many of them into a fault;
 * phases (:mod:`daemon.tick_phases`): spin-up, approach, run, return, ramp-down, and the
   two stops (:mod:`daemon.stop_request`): a controlled one moves the arm to rest first,
-  a stop now zeroes the torque at that tick and quick-stops like a fault;
+  a stop now zeroes the torque at that tick and quick-stops like a fault; after the last
+  tick of a normal end, as of a controlled stop, the drives are disabled (servo off: the
+  dynamic brakes hold the hanging arm), and the next job's start enables them if nobody
+  did meanwhile;
 * **read** (:mod:`daemon.tick_read`): SYNC, then every drive's feedback before the
   deadline kept on the tick's grid, and the drives' events;
 * **estimate and update** (:mod:`daemon.tick_control`): joint positions (a joint whose

@@ -308,6 +308,28 @@ def test_after_a_normal_end_the_arm_is_braked_to_rest_and_the_next_job_runs(
         _assert_at_rest_then_next_job(h, tmp_path, truth, released, enabled_s, submitted_s)
 
 
+def test_a_job_submitted_while_the_arm_comes_to_rest_starts_at_once(tmp_path: Path) -> None:
+    """After a normal end the daemon waits for rest before it enables the drives; a job
+    submitted meanwhile ends that wait and starts within issue 11's 0.5 s (item 5), its
+    start enabling the drives."""
+    with running_service(tmp_path) as h:
+        first = h.submit_job(write_job(tmp_path, "first", 0.3, q_target=("-pi/2 + 1", "1")))
+        wait_for(
+            lambda: "coming to rest" in str(client.status(h.socket)["reason"]),
+            60.0,
+            "the daemon waiting for rest after the first job",
+        )
+        second = h.submit_job(write_job(tmp_path, "second", 0.3))
+        done = h.wait_job_done(second, timeout_s=60.0)
+        assert done["state"] == "completed", done
+        started, submitted = done["started_epoch_s"], done["submitted_epoch_s"]
+        assert isinstance(started, float)
+        assert isinstance(submitted, float)
+        assert 0.0 <= started - submitted < 0.5, f"started {started - submitted:.3f} s late"
+        assert h.job(first)["state"] == "completed"
+        assert _recoveries(h) == 0
+
+
 @pytest.mark.parametrize("now", [False, True], ids=["controlled", "now"])
 def test_after_either_stop_the_arm_is_at_rest_within_2_s_and_the_next_job_runs(
     now: bool, tmp_path: Path
