@@ -94,7 +94,8 @@ class DaemonState(Enum):
     STARTING = "starting"
     """Opening the bus and bringing the drives up."""
     IDLE = "idle"
-    """Drives enabled at zero torque, supervised; ready for a job."""
+    """Ready for a job, the drives supervised: enabled at zero torque, or disabled (braked)
+    while the arm comes to rest after a job's normal end."""
     RUNNING = "running"
     """A job runs on the tick thread."""
     RECOVERING = "recovering"

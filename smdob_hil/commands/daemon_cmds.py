@@ -286,7 +286,8 @@ def register(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
         "stop the running job under control (or --now), cancel the queue",
         "Stops the running job and cancels the queued ones. A controlled stop: the job\n"
         "leaves its trajectory, the arm is moved back to rest (hanging) at a safe speed\n"
-        "under control, then the torque is ramped down; the drives stay enabled.",
+        "under control, then the torque is ramped down and the drives are disabled (their\n"
+        "dynamic brakes stop the arm); the daemon enables them again once it is at rest.",
     )
     p.add_argument(
         "--now",
