@@ -507,7 +507,8 @@ class Service:
         (:func:`daemon.recovery.wait_for_rest`), then enable the drives at zero torque.
         A queued job ends the wait at once (its start enables the drives); a drive that
         cannot be enabled makes the daemon recover them. Not a recovery: no fault."""
-        self._set_state(DaemonState.IDLE, "the arm coming to rest (drives disabled, braked)")
+        last = self.state_reason  # "last job N completed": status keeps saying it
+        self._set_state(DaemonState.IDLE, f"{last}; the arm coming to rest (drives disabled)")
         with self._blocking():
             waited = wait_for_rest(
                 proto,
@@ -527,7 +528,7 @@ class Service:
                 self._needs_recovery = True
                 self.last_fault = f"enabling the drives after the job failed: {exc}"
                 return
-        self._set_state(DaemonState.IDLE, "drives enabled, zero torque")
+        self._set_state(DaemonState.IDLE, last)
 
     def note_drive_fault(self, event: DriveEvent) -> None:
         """Keep a drive's fault for ``status`` (node, name, kind, code, text; ``cleared``
