@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import threading
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -204,19 +205,39 @@ def _run_starts_in_s(h: Harness) -> float:
     return SPIN_UP_S - tick * h.service.site.tick.period_s
 
 
-def _stop_or_fault(
-    tmp_path: Path, act: Callable[[Harness, ArmEmulator], None], phase: str = "run"
-) -> None:
-    """Run the step, ``act`` once it is seen in ``phase``, then check rest and the next
-    job."""
+@dataclass
+class StepRun:
+    """The 1 rad step submitted to a running service whose emulator's truth is logged."""
+
+    h: Harness
+    emulator: ArmEmulator
+    truth: TruthLog
+    submitted_s: float
+    """Emulator time just before the submission."""
+    job_id: str
+
+
+@contextmanager
+def _step_submitted(tmp_path: Path, duration_s: float) -> Iterator[StepRun]:
+    """A service on the embedded site, its truth logged, the 1 rad step submitted."""
     with running_service(tmp_path) as h:
         emulator = _emulator(h)
         truth = TruthLog()
         truth.attach(emulator)
         with emulator.lock:
             submitted_s = emulator.now_s
-        job = client.submit(h.socket, write_job(tmp_path, "step", 1.0, q_target=("-pi/2 + 1", "1")))
-        job_id = str(job["job"]["id"])  # type: ignore[index]
+        step = write_job(tmp_path, "step", duration_s, q_target=("-pi/2 + 1", "1"))
+        yield StepRun(h, emulator, truth, submitted_s, h.submit_job(step))
+
+
+def _stop_or_fault(
+    tmp_path: Path, act: Callable[[Harness, ArmEmulator], None], phase: str = "run"
+) -> None:
+    """Run the step, ``act`` once it is seen in ``phase``, then check rest and the next
+    job."""
+    with _step_submitted(tmp_path, 1.0) as run_:
+        h, emulator, truth, submitted_s = run_.h, run_.emulator, run_.truth, run_.submitted_s
+        job_id = run_.job_id
         wait_for(lambda: _in_phase(h, phase), 60.0, f"the step's {phase} phase")
         recoveries = _recoveries(h)
         with emulator.lock:
@@ -286,14 +307,9 @@ def test_after_a_normal_end_the_arm_is_braked_to_rest_and_the_next_job_runs(
     brakes take out what motion the controller left; the daemon enables them again once
     the arm is at rest, without a recovery. Before, they stayed enabled at zero torque,
     and joint 2 swung on at 0.11 rad/s, undamped, 5 s after the end."""
-    with running_service(tmp_path) as h:
-        emulator = _emulator(h)
-        truth = TruthLog()
-        truth.attach(emulator)
-        with emulator.lock:
-            submitted_s = emulator.now_s
-        job = client.submit(h.socket, write_job(tmp_path, "step", 1.5, q_target=("-pi/2 + 1", "1")))
-        record = h.wait_job_done(str(job["job"]["id"]), timeout_s=60.0)  # type: ignore[index]
+    with _step_submitted(tmp_path, 1.5) as run_:
+        h, truth, submitted_s = run_.h, run_.truth, run_.submitted_s
+        record = h.wait_job_done(run_.job_id, timeout_s=60.0)
         assert record["state"] == "completed", record
         ended_s = truth.last_torque_s(submitted_s)
         released = truth.released_s(ended_s)
