@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import gc
+import os
 import threading
 import time
 from collections.abc import Callable
@@ -28,6 +29,7 @@ from daemon.clock import ClockKind, LockstepClock, RealtimeClock
 from daemon.config import SiteConfig, default_site
 from daemon.config_job import JobConfig, parse_job
 from daemon.job_build import REST_POSTURE_RAD, build_job
+from daemon.job_runner import tick_spin_s
 from daemon.recording import Recorder
 from daemon.recording_layout import RecordingStatus
 from daemon.recording_reader import read_recording
@@ -423,3 +425,51 @@ def test_no_gc_tracked_allocation_per_tick() -> None:
     short = _net_gc_allocations(0.1)
     long = _net_gc_allocations(2.1)
     assert long - short <= 5, (short, long)
+
+
+@pytest.mark.parametrize("spin_s", [0.0, 0.0005])
+def test_the_realtime_clock_never_wakes_before_the_deadline(spin_s: float) -> None:
+    clock = RealtimeClock(spin_s=spin_s)
+    clock.start()
+    for k in range(1, 21):
+        deadline = k * 0.001
+        assert clock.wait_until(deadline) >= deadline
+
+
+def test_the_realtime_clock_spin_spends_its_stretch_awake() -> None:
+    """With a spin, the thread's CPU time over the waits covers the spun stretch of each
+    (a sleep takes none). The margin (a quarter of it) holds on a loaded machine, where
+    the spinning thread gets only part of a CPU."""
+    ticks = 50
+    cpu_s = {}
+    for spin_s in (0.0, 0.0008):
+        clock = RealtimeClock(spin_s=spin_s)
+        clock.start()
+        before = time.thread_time()
+        for k in range(1, ticks + 1):
+            clock.wait_until(k * 0.001)
+        cpu_s[spin_s] = time.thread_time() - before
+    assert cpu_s[0.0008] > cpu_s[0.0] + 0.25 * ticks * 0.0008
+
+
+@pytest.mark.parametrize("spin_s", [-1e-6, 0.01])
+def test_the_realtime_clock_refuses_an_absurd_spin(spin_s: float) -> None:
+    with pytest.raises(ValueError, match="spin_s"):
+        RealtimeClock(spin_s=spin_s)
+
+
+def test_the_tick_spins_only_pinned_to_its_own_cpu() -> None:
+    site = default_site()
+    before = os.sched_getaffinity(0)
+    cpus = sorted(before)
+    spin = dataclasses.replace(site.realtime, spin_wait_us=100.0, cpu_affinity=(cpus[-1],))
+    assert tick_spin_s(dataclasses.replace(spin, cpu_affinity=())) == 0.0  # not pinned
+    assert tick_spin_s(dataclasses.replace(spin, spin_wait_us=0.0)) == 0.0
+    if len(cpus) < 2 or len(cpus) < (os.cpu_count() or 1):
+        pytest.skip("needs every CPU of the machine, two or more")
+    assert tick_spin_s(spin) == 0.0  # this thread is not pinned yet
+    os.sched_setaffinity(0, {cpus[-1]})
+    try:
+        assert tick_spin_s(spin) == pytest.approx(100e-6)
+    finally:
+        os.sched_setaffinity(0, before)
