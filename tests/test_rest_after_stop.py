@@ -1,5 +1,7 @@
-"""After either stop and after every injected fault, the emulated arm is at rest within 2 s
-and the next job starts and completes (issue 11, item 1).
+"""After either stop, after every injected fault and after a job's normal end, the emulated
+arm is at rest within 2 s and the next job starts and completes (issue 11, item 1); from
+the arm held raised 1 rad, a stop now and the faults miss the 2 s (docs/MODEL.md §12), and
+that miss is asserted with its bound.
 
 The daemon itself (``service_harness``: the service, its idle loop and its recovery, in
 lockstep against the in-process emulator) runs a 1 rad step of both joints; in its run
