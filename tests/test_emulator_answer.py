@@ -18,6 +18,7 @@ import can
 import pytest
 
 from drivers.cia402 import objects as o
+from sim_bus import emulator as emulator_module
 from sim_bus.answer_timing import AnswerTimes, HandOnLateness
 from sim_bus.config import EmulatorConfig, InitialState, TimingMode
 from sim_bus.drive import K_POS, K_SW
@@ -198,10 +199,40 @@ def _sdo_write(emu: ArmEmulator, node: int, index: int, sub: int, value: int, si
     emu.process(can.Message(arbitration_id=0x600 + node, data=data, is_extended_id=False))
 
 
+class _EmulatorTime:
+    """Stands in for the ``time`` module of :mod:`sim_bus.emulator`: its clocks move only
+    when the test sets them, so that these thread-less tests do not depend on how promptly
+    a loaded machine runs this process. ``set(t)`` puts the emulator's clock at ``t`` s."""
+
+    WALL_OFFSET_S = 1.8e9  # the wall clock (receive timestamps) runs this far ahead
+
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.t0 = 0.0
+
+    def perf_counter(self) -> float:
+        return self.t
+
+    def time(self) -> float:
+        return self.t + self.WALL_OFFSET_S
+
+    def process_time(self) -> float:
+        return 0.0
+
+    def set(self, emulator_s: float) -> None:
+        self.t = self.t0 + emulator_s
+
+    def wall(self, emulator_s: float) -> float:
+        return self.t0 + emulator_s + self.WALL_OFFSET_S
+
+
 @pytest.fixture
-def moving() -> Iterator[ArmEmulator]:
-    """A real-time emulator whose arm swings (joints 1-2 at ±5 rad/s), TPDO1 mapped to
-    statusword and position, sent on every SYNC; booted and operational."""
+def moving(monkeypatch: pytest.MonkeyPatch) -> Iterator[tuple[ArmEmulator, _EmulatorTime]]:
+    """A real-time emulator on a clock the test sets, whose arm swings (joints 1-2 at
+    ±5 rad/s), TPDO1 mapped to statusword and position, sent on every SYNC; booted and
+    operational at emulator time 0."""
+    clock = _EmulatorTime()
+    monkeypatch.setattr(emulator_module, "time", clock)
     channel = f"answer-moving-{uuid.uuid4().hex}"
     ebus = can.Bus(interface="virtual", channel=channel)
     cfg = EmulatorConfig(
@@ -211,6 +242,7 @@ def moving() -> Iterator[ArmEmulator]:
     emu = ArmEmulator(ebus, cfg)
     try:
         emu.boot()
+        clock.t0 = emu._t0
         for node in (1, 2, 3):  # CiA 301: the PDO is invalid while its mapping changes
             _sdo_write(emu, node, 0x1800, 1, 0x80000180 + node, 4)
             _sdo_write(emu, node, 0x1A00, 0, 0, 1)
@@ -221,7 +253,7 @@ def moving() -> Iterator[ArmEmulator]:
             _sdo_write(emu, node, 0x1800, 2, 1, 1)
         emu.process(can.Message(arbitration_id=o.COB_NMT, data=[1, 0], is_extended_id=False))
         _drain(emu)
-        yield emu
+        yield emu, clock
     finally:
         ebus.shutdown()
 
@@ -234,17 +266,31 @@ def _drain(emu: ArmEmulator) -> list[tuple[int, bytes]]:
     return frames
 
 
-def _until(emu: ArmEmulator, t_s: float) -> None:
-    while emu._clock() < t_s:
-        pass
+def _sync_at(emu: ArmEmulator, clock: _EmulatorTime, receipt_s: float, handled_s: float) -> None:
+    """A SYNC received at emulator time ``receipt_s`` and handled at ``handled_s``."""
+    clock.set(handled_s)
+    sync = can.Message(
+        timestamp=clock.wall(receipt_s),
+        arbitration_id=o.COB_SYNC,
+        data=b"\x01",
+        is_extended_id=False,
+    )
+    emu.process(sync)
 
 
-def _pre_advance_on_schedule(emu: ArmEmulator) -> float:
+def _pre_advance_on_schedule(emu: ArmEmulator, clock: _EmulatorTime) -> float:
     """Run the pre-advance at its scheduled instant; the SYNC instant it sampled for."""
-    _until(emu, emu._next_poll_s)
+    clock.set(emu._next_poll_s)
     with emu.lock:
         emu.pre_advance(emu._clock())
     return emu._sampled_for_s
+
+
+def _on_the_grid(emu: ArmEmulator, clock: _EmulatorTime) -> float:
+    """A first SYNC at 2 ms, then the pre-advance for the next; the instant it sampled for."""
+    _sync_at(emu, clock, 0.002, 0.00203)
+    _drain(emu)
+    return _pre_advance_on_schedule(emu, clock)
 
 
 def _tpdo_positions(frames: list[tuple[int, bytes]]) -> dict[int, tuple[int, int]]:
@@ -257,60 +303,58 @@ def _tpdo_positions(frames: list[tuple[int, bytes]]) -> dict[int, tuple[int, int
 
 
 def test_a_sync_on_time_is_answered_from_the_sample_taken_for_its_instant(
-    moving: ArmEmulator,
+    moving: tuple[ArmEmulator, _EmulatorTime],
 ) -> None:
-    emu = moving
-    time.sleep(0.002)
-    _sync(emu, 0.0)  # the first SYNC: nothing was sampled for it, it samples at its receipt
+    emu, clock = moving
+    sampled_for = _on_the_grid(emu, clock)
+    # the first SYNC: nothing was sampled for it, it was sampled at its receipt
     assert emu.stats.syncs_sampled_late == 1
-    _drain(emu)
     for _ in range(3):
-        sampled_for = _pre_advance_on_schedule(emu)
-        assert sampled_for > emu._clock()  # ahead of time, off the receive path
-        assert emu.plant.t_s == pytest.approx(sampled_for, abs=1e-12)
+        assert sampled_for == pytest.approx(emu._clock() + PRE_ADVANCE_LEAD * PERIOD_S)
+        assert emu.plant.t_s == pytest.approx(sampled_for, abs=1e-12)  # ahead of time
         sampled = {d.node_id: d.values[K_POS] for d in emu.drives}
-        _until(emu, sampled_for + 2e-5)
-        _sync(emu, emu._clock() - sampled_for)  # it arrived at the instant sampled for
+        # it arrives 20 µs after the instant sampled for, and is handled 30 µs later
+        _sync_at(emu, clock, sampled_for + 2e-5, sampled_for + 5e-5)
         assert emu.stats.syncs_sampled_late == 1
         answered = _tpdo_positions(_drain(emu))
         assert {node: pos for node, (_sw, pos) in answered.items()} == sampled
+        # then the plant went on to the receipt (5 rad/s: 20 µs is about 1 count)
+        # (to 1 µs: a receive timestamp on the wall clock resolves about 0.24 µs)
+        assert emu.plant.t_s == pytest.approx(sampled_for + 2e-5, abs=1e-6)
+        sampled_for = _pre_advance_on_schedule(emu, clock)
 
 
-def _on_the_grid(emu: ArmEmulator) -> float:
-    """A first SYNC, then the pre-advance for the next; the instant it sampled for."""
-    time.sleep(0.002)
-    _sync(emu, 0.0)
-    _drain(emu)
-    return _pre_advance_on_schedule(emu)
-
-
-def test_a_late_sync_is_sampled_at_its_receipt(moving: ArmEmulator) -> None:
-    emu = moving
-    sampled_for = _on_the_grid(emu)
+def test_a_late_sync_is_sampled_at_its_receipt(
+    moving: tuple[ArmEmulator, _EmulatorTime],
+) -> None:
+    emu, clock = moving
+    sampled_for = _on_the_grid(emu, clock)
     sampled = emu.drives[0].values[K_POS]
     assert isinstance(sampled, int)
     late_s = 0.3 * PERIOD_S  # three times the tolerance
     assert late_s > SAMPLE_TOLERANCE * PERIOD_S
-    _until(emu, sampled_for + late_s + 2e-5)
-    _sync(emu, emu._clock() - sampled_for - late_s)
+    _sync_at(emu, clock, sampled_for + late_s, sampled_for + late_s + 3e-5)
     assert emu.stats.syncs_sampled_late == 2
-    assert emu.plant.t_s == pytest.approx(sampled_for + late_s, abs=2e-5)
+    assert emu.plant.t_s == pytest.approx(sampled_for + late_s, abs=1e-6)
     answered = _tpdo_positions(_drain(emu))
     # 5 rad/s over 0.3 ms at 65 536 counts/rev: about 16 counts further
-    assert answered[1][1] - sampled == pytest.approx(5.0 * late_s * 65536 / (2 * math.pi), abs=4)
+    assert answered[1][1] - sampled == pytest.approx(5.0 * late_s * 65536 / (2 * math.pi), abs=2)
 
 
-def test_the_answer_carries_the_statusword_of_the_syncs_instant(moving: ArmEmulator) -> None:
+def test_the_answer_carries_the_statusword_of_the_syncs_instant(
+    moving: tuple[ArmEmulator, _EmulatorTime],
+) -> None:
     """A state change between the sample and the SYNC (here an SDO controlword write)
     shows in the TPDO that answers it: only the encoder is sampled ahead."""
-    emu = moving
-    sampled_for = _on_the_grid(emu)
+    emu, clock = moving
+    sampled_for = _on_the_grid(emu, clock)
     before = emu.drives[0].values[K_SW]
+    clock.set(sampled_for - 1e-4)
     # switch on disabled → ready to switch on
     _sdo_write(emu, 1, 0x6040, 0, int(o.ControlCommand.SHUTDOWN), 2)
     _drain(emu)  # the SDO's answer
-    _until(emu, sampled_for + 2e-5)
-    _sync(emu, emu._clock() - sampled_for)
+    _sync_at(emu, clock, sampled_for + 2e-5, sampled_for + 5e-5)
+    assert emu.stats.syncs_sampled_late == 1
     statusword = _tpdo_positions(_drain(emu))[1][0]
     assert statusword != before
     assert o.decode_state(statusword) is o.Cia402State.READY_TO_SWITCH_ON
