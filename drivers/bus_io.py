@@ -20,7 +20,7 @@ methods, except two, which :func:`fast_path` names:
   classical CAN frames and no receive filters: the frames go through the raw ``AF_CAN``
   socket the bus already holds (its ``socket`` attribute), packed into a preallocated
   ``struct can_frame`` buffer: one ``send`` per frame, and per received frame one
-  ``recvmsg`` (after one ``select`` only when the frame has not arrived yet). python-can
+  ``recvmsg`` (a poll, timeout 0), or a ``select`` and a ``recvmsg`` (a wait). python-can
   spends a ``select`` before every send and receive, two clock reads and its debug
   logging calls, which cost 8–15 µs each under user-mode-linux (docs/BENCHMARKS.md). The
   messages are those python-can builds: id and flags, dlc, payload, the kernel's receive
@@ -274,14 +274,13 @@ def _socketcan_receiver(bus: SocketcanBus, sock: socket.socket) -> Receiver:
     local = socket.MSG_DONTROUTE
 
     def recv(timeout_s: float) -> can.Message | None:
-        # a frame already queued is read at once: one system call, not a select and a read
+        # A poll (timeout 0) is one system call. A waiting call selects first: the tick
+        # polls before it waits (Cia402Master.collect_feedback), so a frame already queued
+        # costs one read there, and one that must be waited for a select and a read.
         try:
-            try:
-                frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
-            except BlockingIOError:
-                if timeout_s <= 0.0 or not wait(waitable, no_sockets, no_sockets, timeout_s)[0]:
-                    return None
-                frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
+            if timeout_s > 0.0 and not wait(waitable, no_sockets, no_sockets, timeout_s)[0]:
+                return None
+            frame, ancillary, flags, _address = recvmsg(size, _ANCILLARY_SIZE, _DONTWAIT)
         except BlockingIOError:
             return None
         except OSError as error:

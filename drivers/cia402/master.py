@@ -400,14 +400,20 @@ class Cia402Master(DriveProtocol):
         after_sync = deadline_s - self.tick_start_s
         if after_sync > 0.0:
             self._deadline_after_sync_s = after_sync
+        recv = self._recv
         while self._feedback_count < n:
-            remaining = deadline_s - clock()
-            msg = self._recv(max(0.0, remaining))
+            # A frame already queued is taken without reading the clock (under
+            # user-mode-linux every clock read is a system call); only when none is does
+            # the deadline decide how long to wait.
+            msg = recv(0.0)
             if msg is None:
+                remaining = deadline_s - clock()
                 if remaining <= 0.0:
                     self.ticks_incomplete += 1
                     return False
-                continue
+                msg = recv(remaining)
+                if msg is None:
+                    continue
             if self._dispatch(msg):
                 self.late_frames += 1
         return True
@@ -574,7 +580,8 @@ class Cia402Master(DriveProtocol):
 
     def sync_sent_wall_s(self, number: int) -> float:
         """``time.time()`` just before SYNC ``number`` (1 = the first; one of the last
-        SYNC_HISTORY) was sent: the time its TPDOs' arrival windows start from."""
+        SYNC_HISTORY) was sent: the time its TPDOs' arrival windows start from. Without
+        ``sync_counter_echo`` only; with it the windows are not used and this is 0.0."""
         if not self.syncs_sent - SYNC_HISTORY < number <= self.syncs_sent:
             raise ValueError(f"SYNC {number} is not one of the last {SYNC_HISTORY} sent")
         return self._sync_wall_s[number & (SYNC_HISTORY - 1)]
@@ -593,7 +600,9 @@ class Cia402Master(DriveProtocol):
             self._sync_counter = c
             self._echo_now = c & 7
             self._sync_msg.data[0] = c
-        wall_s = _wall_clock()
+        # The send time is what the arrival windows start from; with the echo, which
+        # names the SYNC each TPDO answers, no window is needed and the clock is not read.
+        wall_s = 0.0 if self._echo else _wall_clock()
         if self._send(self._sync_msg):
             n = self.syncs_sent + 1
             self.syncs_sent = n
