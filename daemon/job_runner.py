@@ -42,6 +42,7 @@ from typing import TYPE_CHECKING, TypeVar
 from daemon.clock import LOCKSTEP_FEEDBACK_TIMEOUT_S, Clock, LockstepClock, RealtimeClock
 from daemon.config import RealtimeConfig, SiteConfig, TickClock
 from daemon.config_job import JobConfig
+from daemon.cpu_placement import cpus_beside_calling_thread, move_calling_thread
 from daemon.job_build import build_job, warm_up
 from daemon.recording import Recorder
 from daemon.recording_layout import METADATA_JOB, METADATA_SITE
@@ -245,11 +246,19 @@ def supervised(protocol: DriveProtocol, period_s: float, work: Callable[[], T]) 
     """Run ``work`` on a helper thread while this thread keeps the drives supervised
     (``service_idle`` every half period); return its result or raise its exception. If
     the supervision itself fails (the bus), the work is waited for before that error is
-    raised."""
+    raised.
+
+    The helper leaves this thread's CPUs when this thread is pinned (the tick thread with
+    its ``cpu_affinity``): a thread inherits its creator's pinning, and on the tick's CPU
+    the helper's system calls (the recorder's shared segment, locked and faulted in page
+    by page under ``mlockall``) and its run time compete with the supervising exchanges.
+    Blocking; not for the tick."""
     box: list[T] = []
     failure: list[BaseException] = []
+    helper_cpus = cpus_beside_calling_thread()  # empty unless this thread is pinned
 
     def target() -> None:
+        move_calling_thread(helper_cpus)
         try:
             box.append(work())
         except BaseException as exc:  # handed to the caller below
