@@ -2,7 +2,8 @@
 
 Runs ``COMMAND`` with ftrace recording scheduler events (``sched_waking``,
 ``sched_switch``) on every CPU, then reports, for every thread that ran under SCHED_FIFO
-(or SCHED_RR) during the command: its wake-up latencies (from the kernel waking it while it
+or SCHED_RR during the command (with ``--every-class``, every thread woken at least
+``--min-wake-ups`` times): its wake-up latencies (from the kernel waking it while it
 slept to the instant it got its CPU) as p50 / p99 / p99.9 / max, and for each wake-up later
 than ``--threshold-us`` the *culprit*: the task the CPU switched away from to run it, with
 that task's priority and state. A culprit in state ``R+`` was preempted as soon as it
@@ -93,9 +94,12 @@ def tracing(out: Path) -> Iterator[None]:
             _write(TRACEFS / "trace_clock", clock[1])
 
 
-def analyse(trace: Path, threshold_s: float) -> dict[int, ThreadWakeUps]:
-    """Per real-time thread (by tid): its wake-up latencies and the culprits of the late
-    ones, from a text trace of sched_waking and sched_switch."""
+def analyse(
+    trace: Path, threshold_s: float, *, every_class: bool = False
+) -> dict[int, ThreadWakeUps]:
+    """Per real-time thread (by tid; with ``every_class``, per thread of any scheduling
+    class): its wake-up latencies and the culprits of the late ones, from a text trace of
+    sched_waking and sched_switch."""
     threads: dict[int, ThreadWakeUps] = {}
     asleep: set[int] = set()
     woken_at: dict[int, float] = {}
@@ -123,7 +127,7 @@ def analyse(trace: Path, threshold_s: float) -> dict[int, ThreadWakeUps]:
             woken_at.pop(prev_pid, None)
             asleep.discard(next_pid)
             start = woken_at.pop(next_pid, None)
-            if start is None or int(s[7]) > FIFO_KERNEL_PRIO_MAX:
+            if start is None or (not every_class and int(s[7]) > FIFO_KERNEL_PRIO_MAX):
                 continue
             thread = threads.setdefault(next_pid, ThreadWakeUps(s[5]))
             thread.cpus[int(m[3])] += 1
@@ -140,12 +144,14 @@ def _percentile_us(sorted_s: list[float], q: float) -> float:
     return round(sorted_s[min(len(sorted_s) - 1, int(q * len(sorted_s)))] * 1e6, 1)
 
 
-def report(threads: dict[int, ThreadWakeUps], threshold_s: float) -> list[dict[str, object]]:
-    """One record per real-time thread with at least 100 wake-ups, most wake-ups first."""
+def report(
+    threads: dict[int, ThreadWakeUps], threshold_s: float, min_wake_ups: int = 100
+) -> list[dict[str, object]]:
+    """One record per thread with at least ``min_wake_ups`` wake-ups, most first."""
     out: list[dict[str, object]] = []
     for tid, thread in sorted(threads.items(), key=lambda kv: -len(kv[1].latencies_s)):
         lat = sorted(thread.latencies_s)
-        if len(lat) < 100:
+        if len(lat) < min_wake_ups:
             continue
         out.append(
             {
@@ -188,6 +194,12 @@ def main(argv: list[str] | None = None) -> int:
     """Run the command under the tracer and report; exit with the command's status."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--threshold-us", type=float, default=150.0, help="late wake-up (µs)")
+    parser.add_argument(
+        "--every-class",
+        action="store_true",
+        help="also SCHED_OTHER threads (those with at least --min-wake-ups wake-ups)",
+    )
+    parser.add_argument("--min-wake-ups", type=int, default=100, help="threads reported")
     parser.add_argument("--json", action="store_true", help="one JSON line per thread")
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS...]")
     args = parser.parse_args(argv)
@@ -199,7 +211,8 @@ def main(argv: list[str] | None = None) -> int:
         trace = Path(tmp) / "trace.txt"
         with tracing(trace):
             status = subprocess.call(command)
-        records = report(analyse(trace, threshold_s), threshold_s)
+        threads = analyse(trace, threshold_s, every_class=args.every_class)
+        records = report(threads, threshold_s, args.min_wake_ups)
     if args.json:
         for r in records:
             emit(
