@@ -36,6 +36,12 @@ from pathlib import Path
 from typing import Final
 
 from daemon.config import RealtimeConfig
+from daemon.kernel_rt import (
+    Preemption,
+    kernel_preemption,
+    kernel_threads_running,
+    kernel_warning,
+)
 
 MCL_CURRENT: Final = 1
 MCL_FUTURE: Final = 2
@@ -71,6 +77,14 @@ class RealtimeReport:
     locked_kib: int = 0
     thread: str = ""
     errors: dict[str, str] = field(default_factory=dict)
+    kernel_preemption: Preemption = Preemption.UNKNOWN
+    kernel_threads: tuple[str, ...] = ()
+    """Running kernel threads known to hold a CPU for long (:mod:`daemon.kernel_rt`)."""
+
+    @property
+    def kernel_warning(self) -> str:
+        """What the kernel means for a real-time tick, "" if nothing (daemon.kernel_rt)."""
+        return kernel_warning(self.kernel_preemption, self.kernel_threads)
 
     @property
     def fifo_obtained(self) -> bool:
@@ -109,6 +123,11 @@ class RealtimeReport:
             "complete": self.complete,
             "thread": self.thread,
             "errors": dict(self.errors),
+            "kernel": {
+                "preemption": self.kernel_preemption.value,
+                "long_running_threads": list(self.kernel_threads),
+                "warning": self.kernel_warning,
+            },
         }
 
     def metadata(self) -> dict[str, str]:
@@ -124,6 +143,8 @@ class RealtimeReport:
             "freeze_gc": str(self.freeze_gc).lower(),
             "complete": str(self.complete).lower(),
             "errors": "; ".join(f"{k}: {v}" for k, v in sorted(self.errors.items())),
+            "kernel_preemption": self.kernel_preemption.value,
+            "kernel_long_running_threads": ",".join(self.kernel_threads),
         }
 
     def summary(self) -> str:
@@ -132,6 +153,7 @@ class RealtimeReport:
         if self.cpus:
             parts.append("cpus " + ",".join(map(str, self.cpus)))
         parts.append("memory locked" if self.memory_locked else "memory not locked")
+        parts.append(f"kernel preemption {self.kernel_preemption.value}")
         text = ", ".join(parts)
         if self.errors:
             text += " (" + "; ".join(f"{k}: {v}" for k, v in sorted(self.errors.items())) + ")"
@@ -163,7 +185,8 @@ def _mlockall_libc(flags: int) -> int:
 
 
 def read_back(report: RealtimeReport) -> None:
-    """Fill ``report`` with the calling thread's scheduling, affinity and locked memory."""
+    """Fill ``report`` with the calling thread's scheduling, affinity and locked memory,
+    and the kernel's preemption model and long-running kernel threads."""
     try:
         raw = os.sched_getscheduler(0)
         report.reset_on_fork = bool(raw & _RESET_ON_FORK)
@@ -177,6 +200,8 @@ def read_back(report: RealtimeReport) -> None:
     except OSError as exc:
         report.errors.setdefault("read_back", _errno_text(exc))
     report.locked_kib = _locked_kib()
+    report.kernel_preemption = kernel_preemption()
+    report.kernel_threads = kernel_threads_running()
 
 
 def apply_tick_thread(

@@ -343,6 +343,8 @@ class Service:
             self.realtime = report
         log_rt = self.log.info if self.realtime.complete else self.log.warning
         log_rt("real-time set-up", summary=self.realtime.summary(), **self.realtime.as_dict())
+        if self.realtime.requested_priority > 0 and self.realtime.kernel_warning:
+            self.log.warning("real-time kernel", detail=self.realtime.kernel_warning)
         try:
             while not self._shutdown.is_set():
                 if self._session_once():
