@@ -25,6 +25,7 @@ import yaml
 from daemon.config import SiteConfig, load_site, parse_site
 from daemon.config_job import load_job
 from daemon.job_runner import run_job
+from daemon.kernel_rt import kernel_preemption, kernel_threads_running
 from daemon.realtime import apply_tick_thread, demote_current_thread
 from daemon.tick_loop import JobStatus
 from sim_bus.emulator_process import emulator_process
@@ -54,6 +55,13 @@ def steal_s() -> float:
     hypervisor ran something else while a virtual CPU wanted to run."""
     fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
     return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
+
+
+def kernel_facts() -> str:
+    """The kernel's preemption model and long-running kernel threads (daemon.kernel_rt):
+    a failing run's log then says whether a kernel thread could have held the tick off."""
+    threads = ", ".join(kernel_threads_running()) or "none"
+    return f"preemption {kernel_preemption().value}; long-running kernel threads: {threads}"
 
 
 @contextmanager
@@ -105,7 +113,7 @@ def test_5_s_hold_in_real_time_completes_at_the_shipped_budget(tmp_path: Path) -
         f"{outcome.status.value}: {outcome.reason} after {outcome.ticks} ticks; "
         f"{outcome.missed_deadlines} missed periods, {outcome.feedback_timeouts} late feedbacks; "
         f"emulator: {answers}; the hypervisor took {steal_s() - steal_before:.3f} s of CPU "
-        "from this VM during the test (steal)"
+        f"from this VM during the test (steal); kernel: {kernel_facts()}"
     )
     print(f"smoke: {detail}")  # noqa: T201 (the figures in the log of a passing run too)
     assert outcome.status is JobStatus.COMPLETED, detail
