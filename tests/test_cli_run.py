@@ -196,6 +196,9 @@ def test_sigint_stops_with_a_ramp_and_a_complete_recording(
     monkeypatch.setattr(job_runner, "run_job", run_job_then_interrupt)
     job = write_job(tmp_path, duration_s=20.0)
     out = tmp_path / "results"
+    # what the process had before: Python's default, or SIG_IGN when a shell started the
+    # test run in the background (`smdob run` installs its own handler either way)
+    handler_before = signal.getsignal(signal.SIGINT)
     assert main(["run", str(job), "--out", str(out)]) == 1
     rec = read_recording(only_recording(out))
     assert rec.status is RecordingStatus.STOPPED
@@ -208,7 +211,7 @@ def test_sigint_stops_with_a_ramp_and_a_complete_recording(
     # The summary's job part ends where the ramp-down began (20 ticks before the end).
     job_part = (t_s >= 0.0) & (t_s <= t_s[-1] - 0.020 + 1e-9)
     assert summarize(rec)["job_ticks"] == int(job_part.sum())
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is handler_before  # put back as it was
 
 
 class _Terminal(io.StringIO):
