@@ -145,8 +145,12 @@ class ControlServer:
         old_umask = os.umask(0o777 & ~self.config.mode)
         try:
             sock.bind(str(self.path))
+            # listen at once: a client that sees the file appear may connect straight away
+            # (between bind and listen it would be refused)
+            sock.listen(_BACKLOG)
         except OSError as exc:
             sock.close()
+            self.path.unlink(missing_ok=True)
             raise DaemonError(f"cannot create the control socket {self.path}: {exc}") from exc
         finally:
             os.umask(old_umask)
@@ -161,7 +165,6 @@ class ControlServer:
                 f"cannot set mode {self.config.mode:04o} / group {self.config.group!r} "
                 f"on {self.path}: {exc}"
             ) from exc
-        sock.listen(_BACKLOG)
         sock.settimeout(_ACCEPT_POLL_S)
         self._sock = sock
 

@@ -148,3 +148,31 @@ def test_a_stale_socket_is_replaced_and_a_live_one_refused(
     regular.write_text("x")
     with pytest.raises(DaemonError, match="not a socket"):
         ControlServer(ControlSocketConfig(path=regular), echo).bind()
+
+
+def test_the_socket_accepts_connections_as_soon_as_its_file_exists(
+    sock_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A client that sees the file appear may connect at once: the server listens before
+    it sets the file's mode and group (a connection between bind and listen is refused)."""
+    path = sock_dir / "early.sock"
+    seen: list[str] = []
+    real_chmod = Path.chmod
+
+    def chmod_after_a_connect(self: Path, mode: int) -> None:
+        if self == path:  # the file exists now: a client that saw it connects
+            probe = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+            try:
+                probe.connect(str(path))
+                seen.append("connected")
+            except OSError as exc:
+                seen.append(f"refused: {exc}")
+            finally:
+                probe.close()
+        real_chmod(self, mode)
+
+    monkeypatch.setattr(Path, "chmod", chmod_after_a_connect)
+    srv = ControlServer(ControlSocketConfig(path=path, mode=0o660), echo)
+    srv.bind()
+    srv.close()
+    assert seen == ["connected"]
