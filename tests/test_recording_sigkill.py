@@ -1,6 +1,6 @@
 """A job's recording survives a SIGKILL of the daemon, in lockstep and in real time.
 
-``smdob daemon`` runs as a subprocess; once its job is in the run phase it is killed
+``smdob daemon`` runs as a subprocess; once its job is well under way it is killed
 outright. The recording's writer process, orphaned, must then drain every tick the daemon
 had committed and close the file with status FAULTED; the daemon's resource tracker
 (which shares the daemon's stderr) must find no leaked shared memory or semaphore, and
@@ -47,11 +47,13 @@ def _env() -> dict[str, str]:
     return dict(os.environ, PYTHONPATH=str(REPOSITORY_ROOT))
 
 
-def _kill_in_run_phase(
-    cwd: Path, sock: Path, job: Path, site: Path | None
+def _kill_while_ticking(
+    cwd: Path, sock: Path, job: Path, site: Path | None, *, phase: str | None, after_s: float
 ) -> tuple[subprocess.Popen[str], str]:
-    """Start the daemon, submit ``job``, SIGKILL the daemon 0.5 s into the job's run
-    phase; return the process and everything it and its children wrote on stderr."""
+    """Start the daemon, submit ``job``, SIGKILL the daemon ``after_s`` into the job's
+    ``phase`` (None: from its first tick, in whatever phase); return the process and
+    everything it and its children wrote on stderr. A job that ends before fails the test
+    with its reason."""
     command = [sys.executable, "-m", "smdob_hil.cli", "daemon", "--socket", str(sock)]
     if site is not None:
         command += ["--site", str(site)]
@@ -72,13 +74,19 @@ def _kill_in_run_phase(
             )
             time.sleep(0.05)
         client.submit(sock, job)
+        ticking_since: list[float] = []
 
-        def in_run() -> bool:
+        def ticked_long_enough() -> bool:
             current = client.status(sock)["current_job"]
-            return isinstance(current, dict) and current.get("phase") == "run"
+            now = current.get("phase") if isinstance(current, dict) else None
+            if now is not None and (phase is None or now == phase or ticking_since):
+                ticking_since[:] = ticking_since or [time.monotonic()]
+                return time.monotonic() - ticking_since[0] >= after_s
+            history = client.jobs(sock)["history"]
+            assert not history, f"the job ended before the kill: {history}"
+            return False
 
-        wait_for(in_run, 300.0, "the run phase")
-        time.sleep(0.5)
+        wait_for(ticked_long_enough, 300.0, f"{after_s} s into the job's {phase or 'ticks'}")
     finally:
         proc.kill()
     _, stderr = proc.communicate(timeout=120)  # EOF once the writer and helpers are gone
@@ -124,7 +132,9 @@ def test_sigkill_of_the_lockstep_daemon_leaves_a_closed_faulted_recording(
     tmp_path: Path, short_dir: Path
 ) -> None:
     job = write_job(tmp_path, "hold_long", 4.0)
-    _, stderr = _kill_in_run_phase(tmp_path, short_dir / "ctl.sock", job, None)
+    _, stderr = _kill_while_ticking(
+        tmp_path, short_dir / "ctl.sock", job, None, phase="run", after_s=0.5
+    )
     out = _closed_recording(tmp_path / "results")
     _check(out, stderr, min_ticks=1000)  # 0.5 s of spin-up and 0.5 s of the job at 1 kHz
     np.testing.assert_array_equal(out.ticks["tick"], np.arange(out.ticks["tick"].size))
@@ -184,7 +194,14 @@ def test_sigkill_of_the_realtime_daemon_on_vcan0_leaves_a_closed_faulted_recordi
         # arm into a growing oscillation, and drive 2's overspeed fault (EMCY 0x8400) ended
         # the job before the kill in 2 of 3 runs; at a fifth of them the hold stays calm.
         job = write_job(tmp_path, "hold_long", 6.0, controller="{k0: [2, 2], k1: [0.004, 0.012]}")
-        _, stderr = _kill_in_run_phase(tmp_path, short_dir / "ctl.sock", job, site)
+        # From the first tick on, not from the run phase: under user-mode-linux on this
+        # project's VM the emulator's heartbeat sometimes did not arrive for the drives'
+        # 3 s timeout (or the held arm drifted out of its limits) before the run phase, in
+        # 2 of 8 runs on main before this session and 2 of 14 after it; the recording's
+        # survival does not depend on the phase (the issue's report: killed 1.5 s in).
+        _, stderr = _kill_while_ticking(
+            tmp_path, short_dir / "ctl.sock", job, site, phase=None, after_s=1.0
+        )
     finally:
         sim.send_signal(signal.SIGINT)
         sim.communicate(timeout=30)
