@@ -66,31 +66,43 @@ def _kill_while_ticking(
         text=True,
     )
     try:
-        wait_for(sock.exists, 300.0, "the control socket")
-        deadline = time.monotonic() + 300.0  # user-mode-linux under load is slow
-        while (status := client.status(sock))["state"] != "idle":
-            assert time.monotonic() < deadline, (
-                f"no bring-up: {status['state']}: {status['reason']}"
-            )
-            time.sleep(0.05)
-        client.submit(sock, job)
-        ticking_since: list[float] = []
-
-        def ticked_long_enough() -> bool:
-            current = client.status(sock)["current_job"]
-            now = current.get("phase") if isinstance(current, dict) else None
-            if now is not None and (phase is None or now == phase or ticking_since):
-                ticking_since[:] = ticking_since or [time.monotonic()]
-                return time.monotonic() - ticking_since[0] >= after_s
-            history = client.jobs(sock)["history"]
-            assert not history, f"the job ended before the kill: {history}"
-            return False
-
-        wait_for(ticked_long_enough, 300.0, f"{after_s} s into the job's {phase or 'ticks'}")
-    finally:
+        _until_in_job(proc, sock, job, phase=phase, after_s=after_s)
+    except BaseException as exc:  # the daemon's own words make the failure readable
         proc.kill()
+        _, stderr = proc.communicate(timeout=120)
+        raise AssertionError(f"{exc}\n--- the daemon's stderr (end) ---\n{stderr[-6000:]}") from exc
+    proc.kill()
     _, stderr = proc.communicate(timeout=120)  # EOF once the writer and helpers are gone
     return proc, stderr
+
+
+def _until_in_job(
+    proc: subprocess.Popen[str], sock: Path, job: Path, *, phase: str | None, after_s: float
+) -> None:
+    """Wait for the daemon's bring-up, submit ``job`` and wait until it is ``after_s`` into
+    its ``phase`` (None: into its ticks, from the first)."""
+    wait_for(sock.exists, 300.0, "the control socket")
+    deadline = time.monotonic() + 300.0  # user-mode-linux under load is slow
+    while (status := client.status(sock))["state"] != "idle":
+        assert time.monotonic() < deadline, f"no bring-up: {status['state']}: {status['reason']}"
+        time.sleep(0.05)
+    client.submit(sock, job)
+    ticking_since: list[float] = []
+
+    def ticked_long_enough() -> bool:
+        assert proc.poll() is None, f"the daemon exited with status {proc.returncode}"
+        current = client.status(sock)["current_job"]
+        now = current.get("phase") if isinstance(current, dict) else None
+        tick = current.get("tick") if isinstance(current, dict) else None
+        started = phase is None and isinstance(tick, int) and tick > 0
+        if now is not None and (started or now == phase or ticking_since):
+            ticking_since[:] = ticking_since or [time.monotonic()]
+            return time.monotonic() - ticking_since[0] >= after_s
+        history = client.jobs(sock)["history"]
+        assert not history, f"the job ended before the kill: {history}"
+        return False
+
+    wait_for(ticked_long_enough, 300.0, f"{after_s} s into the job's {phase or 'ticks'}")
 
 
 def _closed_recording(results: Path) -> Recording:
