@@ -143,14 +143,17 @@ class ControlServer:
         _prepare_path(self.path)
         sock = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM | socket.SOCK_CLOEXEC)
         old_umask = os.umask(0o777 & ~self.config.mode)
+        bound = False
         try:
             sock.bind(str(self.path))
+            bound = True
             # listen at once: a client that sees the file appear may connect straight away
             # (between bind and listen it would be refused)
             sock.listen(_BACKLOG)
         except OSError as exc:
             sock.close()
-            self.path.unlink(missing_ok=True)
+            if bound:  # our own file; a bind that failed leaves whatever is there alone
+                self.path.unlink(missing_ok=True)
             raise DaemonError(f"cannot create the control socket {self.path}: {exc}") from exc
         finally:
             os.umask(old_umask)
