@@ -20,7 +20,7 @@ step compiled with numba ``njit``, checked bit for bit against ``ArmPlant.advanc
 ``--ticks`` periods, and timed; plus its compile time.
 
 ``--udp`` (inside ``tools/netns-run``): the receive cost per frame on python-can's
-``udp_multicast``, python-can's ``recv`` against :mod:`sim_bus.udp_io`'s lean receiver,
+``udp_multicast``, python-can's ``recv`` against :mod:`drivers.udp_multicast_io`'s lean receiver,
 and the lean receiver's cost of a read just after the emulator sent a frame of its own
 (which the kernel's socket filter keeps out: the read finds nothing), in alternating
 blocks of the same run.
@@ -45,11 +45,11 @@ from collections.abc import Callable
 import can
 
 from drivers.cia402 import objects as o
+from drivers.udp_multicast_io import lean_udp_multicast
 from sim_bus.answer_timing import AnswerTimes
 from sim_bus.config import EmulatorConfig, TimingMode
 from sim_bus.emulator import PRE_ADVANCE_LEAD, ArmEmulator
 from sim_bus.plant import ArmPlant
-from sim_bus.udp_io import lean_udp_multicast
 
 PERIOD_S = 0.001
 
@@ -299,7 +299,7 @@ def udp_receive(frames: int, block: int = 200) -> dict[str, object]:
     lean = lean_udp_multicast(lean_bus)
     if lean is None:
         raise RuntimeError("the lean udp_multicast path is not available")
-    recv, send_frame = lean
+    recv, send_frame = lean.recv, lean.send_frame
     tpdo = can.Message(arbitration_id=0x181, data=bytes(range(8)), is_extended_id=False)
     samples: dict[str, list[int]] = {"python_can": [], "lean": [], "lean_own_frame": []}
     clock = time.perf_counter_ns

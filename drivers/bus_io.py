@@ -1,8 +1,8 @@
-"""Per-frame send and receive on a python-can bus, with lean paths for two interfaces.
+"""Per-frame send and receive on a python-can bus, with lean paths for three interfaces.
 
 :func:`message_sender` and :func:`message_receiver` return callables equivalent to
 ``bus.send(msg)`` and ``bus.recv(timeout_s)``. For every interface they *are* those bound
-methods, except two, which :func:`fast_path` names:
+methods, except three, which :func:`fast_path` names:
 
 * python-can's in-process ``virtual`` bus (:class:`can.interfaces.virtual.VirtualBus`),
   where the lockstep emulation spent most of its time in ``copy.deepcopy`` of every frame
@@ -28,6 +28,13 @@ methods, except two, which :func:`fast_path` names:
   A send the kernel refuses (``ENOBUFS``: transmit queue full) raises
   :class:`can.CanOperationError` with that errno, as python-can's own send does.
 
+* python-can's ``udp_multicast`` (the stand-in for a CAN bus between processes in the
+  benchmarks and the real-time smoke test), without receive filters:
+  :mod:`drivers.udp_multicast_io`, which sends from a socket of its own and keeps the
+  bus's own frames out of its receive socket in the kernel (python-can documents the bus
+  as not receiving them, but the multicast loopback delivers them), and decodes without
+  python-can's ``select`` and message check.
+
 Anything the fast paths do not recognise (another interface, CAN FD, filters, a python-can
 whose classes lack the attributes used) falls back to ``bus.send`` / ``bus.recv``. All
 callables here are tick-safe: they allocate only the message the caller gets.
@@ -47,6 +54,8 @@ from typing import Final, TypeGuard
 import can
 from can.interfaces.socketcan import SocketcanBus
 from can.interfaces.virtual import VirtualBus
+
+from drivers.udp_multicast_io import lean_udp_multicast, udp_multicast_eligible
 
 Sender = Callable[[can.Message], None]
 Receiver = Callable[[float], "can.Message | None"]
@@ -72,6 +81,7 @@ class FastPath(Enum):
     """``bus.send`` / ``bus.recv``."""
     VIRTUAL = "virtual"
     SOCKETCAN = "socketcan"
+    UDP_MULTICAST = "udp_multicast"
 
 
 def _is_plain_virtual(bus: can.BusABC) -> TypeGuard[VirtualBus]:
@@ -101,6 +111,8 @@ def fast_path(bus: can.BusABC, *, receive: bool = False) -> FastPath:
         if receive and bus.filters:
             return FastPath.PYTHON_CAN
         return FastPath.SOCKETCAN
+    if udp_multicast_eligible(bus):
+        return FastPath.UDP_MULTICAST
     return FastPath.PYTHON_CAN
 
 
@@ -115,6 +127,10 @@ def _lean(bus: can.BusABC, *, receive: bool) -> Sender | Receiver | None:
         assert isinstance(bus, SocketcanBus)
         assert sock is not None
         return _socketcan_receiver(bus, sock) if receive else _socketcan_sender(bus, sock)
+    if path is FastPath.UDP_MULTICAST:
+        udp = lean_udp_multicast(bus)
+        if udp is not None:
+            return udp.recv if receive else udp.send
     return None
 
 
@@ -128,11 +144,15 @@ def frame_sender(bus: can.BusABC) -> FrameSender:
     """A callable ``send(cob_id, payload)`` of standard (11-bit) data frames. Tick-safe.
 
     On SocketCAN the frame is packed straight into the socket's buffer (no message is
-    built); elsewhere a message is built and handed to :func:`message_sender`'s callable.
+    built), on ``udp_multicast`` into a datagram from bytes prepared per CAN id; elsewhere
+    a message is built and handed to :func:`message_sender`'s callable.
     """
     sock = _raw_socketcan(bus)
     if sock is not None:
         return _socketcan_frame_sender(sock)
+    udp = lean_udp_multicast(bus) if udp_multicast_eligible(bus) else None
+    if udp is not None:
+        return udp.send_frame
     send = message_sender(bus)
     message = can.Message
 

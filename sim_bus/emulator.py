@@ -93,7 +93,6 @@ from sim_bus.faults import (
     StopHeartbeat,
 )
 from sim_bus.plant import ArmPlant, SpinVelocityLoop
-from sim_bus.udp_io import lean_udp_multicast
 
 LOCKSTEP_RECV_TIMEOUT_S: Final = 0.05
 """How long the lockstep thread blocks in ``recv`` before checking for stop."""
@@ -180,12 +179,8 @@ class ArmEmulator:
     def __init__(self, bus: can.BusABC, config: EmulatorConfig | None = None) -> None:
         """Build drives and plant (not for the tick). Drives boot on :meth:`start`."""
         self.bus = bus
-        lean = lean_udp_multicast(bus)
-        if lean is not None:  # the inter-process benchmarks' bus (sim_bus.udp_io)
-            self._recv, self._send_frame = lean
-        else:
-            self._send_frame = frame_sender(bus)
-            self._recv = message_receiver(bus)
+        self._send_frame = frame_sender(bus)  # lean on virtual, SocketCAN, udp_multicast
+        self._recv = message_receiver(bus)
         self.config = cfg = config if config is not None else EmulatorConfig()
         self.drives = tuple(sorted(_drives(cfg), key=lambda d: d.node_id))
         by_joint: list[EmulatedDrive | None] = [None, None, None]

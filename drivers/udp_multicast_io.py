@@ -1,12 +1,16 @@
-"""A lean receive and send path for the emulator on python-can's ``udp_multicast`` bus.
+"""A lean receive and send path on python-can's ``udp_multicast`` bus (master and emulator).
 
 The inter-process benchmarks and the real-time smoke test run the emulator in its own
-process on python-can's ``udp_multicast`` interface (in a private network namespace). There
-python-can's ``recv`` costs 20-60 µs per frame on this project's VM (a ``select``, the
-``recvmsg``, the msgpack decoding and a checked :class:`can.Message`), and a
-``udp_multicast`` bus also receives every frame it sent itself: about eight frames per tick,
-half of them the emulator's own, each a wake-up of the emulator's process.
-:func:`lean_udp_multicast` returns, for such a bus, a receiver and a frame sender that
+process on python-can's ``udp_multicast`` interface (in a private network namespace), the
+stand-in for a CAN bus between two processes where SocketCAN is missing. There python-can's
+``recv`` costs 20-60 µs per frame on this project's VM (a ``select``, the ``recvmsg``, the
+msgpack decoding and a checked :class:`can.Message`), and a ``udp_multicast`` bus also
+receives every frame it sent itself (the kernel's multicast loopback), although python-can
+documents the bus as not receiving its own messages (``receive_own_messages`` is
+unsupported): about eight frames per tick at each end, half of them its own, each a
+wake-up. A CAN controller does not hand its own frames back either (SocketCAN's
+``recv_own_msgs`` is off by default). :func:`lean_udp_multicast` returns, for such a bus,
+a receiver and a frame sender that
 
 * send from a socket of their own (an ephemeral source port, the bus's hop limit, to the
   bus's group and port), so that every other member of the group receives the frames as
@@ -23,10 +27,12 @@ half of them the emulator's own, each a wake-up of the emulator's process.
 It reads attributes python-can does not document (the bus's ``_multicast`` socket, its
 destination, hop limit and timestamp settings) and mirrors its wire format;
 :func:`lean_udp_multicast` returns None when they are missing or the filter cannot be
-attached (Linux only), and ``tests/test_emulator_udp_io.py`` fails loudly if a python-can
-upgrade changes either. Only the emulator uses it: the master stays on plain python-can for
-every interface but SocketCAN (``drivers/bus_io.py``). Both callables are tick-safe apart
-from the message the receiver returns and the datagram the sender joins.
+attached (Linux only), and ``tests/test_udp_multicast_io.py`` fails loudly if a python-can
+upgrade changes either. :mod:`drivers.bus_io` hands these callables to the master and the
+emulator (:attr:`drivers.bus_io.FastPath.UDP_MULTICAST`). One bus gets one pair, made on the
+first call and returned again on later ones (a second filter would replace the first and
+let the first sender's frames back in). The callables are tick-safe apart from the
+message the receiver returns and the datagram the sender joins.
 """
 
 from __future__ import annotations
@@ -37,13 +43,15 @@ import socket
 import struct
 import weakref
 from collections.abc import Callable
-from typing import Final
+from typing import TYPE_CHECKING, Final
 
 import can
 import msgpack
 from can.interfaces.udp_multicast import UdpMulticastBus
+from can.interfaces.udp_multicast.utils import pack_message
 
-from drivers.bus_io import FrameSender, Receiver
+if TYPE_CHECKING:
+    from drivers.bus_io import FrameSender, Receiver, Sender
 
 _TIMESTAMP: Final = struct.Struct("@ll")
 _ANCILLARY_SIZE: Final = socket.CMSG_SPACE(_TIMESTAMP.size)
@@ -140,28 +148,54 @@ def _send_socket(family: int, hop_limit: int) -> socket.socket:
     return sock
 
 
-def lean_udp_multicast(bus: can.BusABC) -> tuple[Receiver, FrameSender] | None:
-    """The lean receiver and frame sender for a plain ``udp_multicast`` bus without
-    receive filters, or None (use python-can's own path). Attaches the socket filter to
-    the bus's socket; the send socket closes with the bus object. Not for the tick."""
+class LeanUdpPath:
+    """The lean callables of one ``udp_multicast`` bus (see the module docstring)."""
+
+    __slots__ = ("recv", "send", "send_frame")
+
+    def __init__(self, recv: Receiver, send_frame: FrameSender, send: Sender) -> None:
+        self.recv = recv
+        """``recv(timeout_s)``: the next frame another member sent, or None. Tick-safe."""
+        self.send_frame = send_frame
+        """``send_frame(cob_id, payload)`` of a standard data frame. Tick-safe."""
+        self.send = send
+        """``send(message)``: any frame, from the same socket. Tick-safe."""
+
+
+_PATHS: weakref.WeakKeyDictionary[can.BusABC, LeanUdpPath] = weakref.WeakKeyDictionary()
+
+
+def udp_multicast_eligible(bus: can.BusABC) -> bool:
+    """Whether ``bus`` is a plain ``udp_multicast`` bus, without receive filters, exposing
+    what the lean path uses (nothing is attached). Not for the tick."""
     if type(bus) is not UdpMulticastBus or bus.filters:
-        return None
+        return False
     multicast = getattr(bus, "_multicast", None)
     sock = getattr(multicast, "_socket", None)
-    destination = getattr(multicast, "_send_destination", None)
-    max_buffer = getattr(multicast, "max_buffer", None)
-    hop_limit = getattr(multicast, "hop_limit", None)
-    if (
-        not isinstance(sock, socket.socket)
-        or sock.family not in (socket.AF_INET, socket.AF_INET6)
-        or not isinstance(destination, tuple)
-        or not isinstance(max_buffer, int)
-        or not isinstance(hop_limit, int)
-        or getattr(multicast, "timestamp_nanosecond", None) is not True
-    ):
+    return (
+        isinstance(sock, socket.socket)
+        and sock.family in (socket.AF_INET, socket.AF_INET6)
+        and isinstance(getattr(multicast, "_send_destination", None), tuple)
+        and isinstance(getattr(multicast, "max_buffer", None), int)
+        and isinstance(getattr(multicast, "hop_limit", None), int)
+        and getattr(multicast, "timestamp_nanosecond", None) is True
+    )
+
+
+def lean_udp_multicast(bus: can.BusABC) -> LeanUdpPath | None:
+    """The lean path of a plain ``udp_multicast`` bus without receive filters, or None
+    (use python-can's own). The first call attaches the socket filter to the bus's socket
+    and opens the send socket (which closes with the bus object); later calls return the
+    same path. Not for the tick."""
+    known = _PATHS.get(bus)
+    if known is not None:
+        return known
+    if not udp_multicast_eligible(bus):
         return None
+    multicast = bus._multicast  # type: ignore[attr-defined]  # noqa: SLF001 (checked above)
+    sock: socket.socket = multicast._socket  # noqa: SLF001
     try:
-        sender = _send_socket(sock.family, hop_limit)
+        sender = _send_socket(sock.family, multicast.hop_limit)
     except OSError:
         return None
     if not _attach_filter(sock, _own_port_filter(sender.getsockname()[1])):
@@ -169,7 +203,14 @@ def lean_udp_multicast(bus: can.BusABC) -> tuple[Receiver, FrameSender] | None:
         return None
     weakref.finalize(bus, sender.close)
     fd = bus.protocol is can.CanProtocol.CAN_FD
-    return _receiver(sock, max_buffer, fd), _sender(sender, destination)
+    destination = multicast._send_destination  # noqa: SLF001
+    path = LeanUdpPath(
+        _receiver(sock, multicast.max_buffer, fd),
+        _sender(sender, destination),
+        _message_sender(sender, destination),
+    )
+    _PATHS[bus] = path
+    return path
 
 
 def _sender(sock: socket.socket, destination: tuple[object, ...]) -> FrameSender:
@@ -183,6 +224,24 @@ def _sender(sock: socket.socket, destination: tuple[object, ...]) -> FrameSender
             raise can.CanOperationError("failed to send via socket") from error
 
     return send_frame
+
+
+def _message_sender(sock: socket.socket, destination: tuple[object, ...]) -> Sender:
+    sendto = sock.sendto
+    pack = pack_frame
+    pack_any = pack_message
+
+    def send(msg: can.Message) -> None:
+        if msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame or msg.is_fd:
+            datagram = pack_any(msg)  # python-can's own packing, for the rare frame kinds
+        else:
+            datagram = pack(msg.arbitration_id, msg.data)
+        try:
+            sendto(datagram, destination)
+        except OSError as error:
+            raise can.CanOperationError("failed to send via socket") from error
+
+    return send
 
 
 def _receiver(sock: socket.socket, max_buffer: int, fd: bool) -> Receiver:

@@ -1,4 +1,4 @@
-"""The emulator's lean udp_multicast path (sim_bus.udp_io) against python-can's own.
+"""The lean udp_multicast path (drivers.udp_multicast_io) against python-can's own.
 
 The packing test runs everywhere; the exchange tests need a private network namespace
 (the smoke suite, ``tools/run-realtime-smoke``): python-can's udp_multicast must never
@@ -14,7 +14,8 @@ import pytest
 from can.interfaces.udp_multicast.utils import pack_message
 from test_drivers_bus_io import message_fields
 
-from sim_bus.udp_io import lean_udp_multicast, pack_frame
+from drivers.bus_io import FastPath, fast_path, frame_sender, message_receiver, message_sender
+from drivers.udp_multicast_io import lean_udp_multicast, pack_frame
 
 GROUP = "239.74.163.2"
 PORT = 43117  # not the benchmarks' port: a smoke run beside this test never mixes
@@ -56,7 +57,7 @@ def test_lean_path_exchanges_frames_as_python_can_does(
     emulator, other = buses
     lean = lean_udp_multicast(emulator)
     assert lean is not None
-    recv, send_frame = lean
+    recv, send_frame = lean.recv, lean.send_frame
     assert recv(0.0) is None
     for cob, data in FRAMES:
         send_frame(cob, data)
@@ -75,3 +76,66 @@ def test_lean_path_exchanges_frames_as_python_can_does(
         assert message_fields(mine) == message_fields(sent)
         assert mine.timestamp > 1.0e9  # the kernel's receive time, on the wall clock
     assert recv(0.05) is None
+
+
+@pytest.mark.realtime_udp
+def test_bus_io_gives_the_master_the_lean_path_once_per_bus(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """message_sender, message_receiver and frame_sender of one bus share one lean path:
+    a second filter would replace the first and let the first sender's frames back in."""
+    master, _other = buses
+    assert fast_path(master) is FastPath.UDP_MULTICAST
+    assert fast_path(master, receive=True) is FastPath.UDP_MULTICAST
+    first = lean_udp_multicast(master)
+    assert first is not None
+    assert lean_udp_multicast(master) is first
+    assert message_receiver(master) is first.recv
+    assert message_sender(master) is first.send
+    assert frame_sender(master) is first.send_frame
+
+
+@pytest.mark.realtime_udp
+def test_master_receives_what_others_send_and_not_its_own(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """As python-can documents udp_multicast (no own messages) and a CAN controller
+    behaves: every kind of frame the master sends reaches a peer, none comes back."""
+    master, other = buses
+    send = message_sender(master)
+    send_frame = frame_sender(master)
+    recv = message_receiver(master)
+    sent = [
+        can.Message(arbitration_id=0x080, data=b"\x07", is_extended_id=False),
+        can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True),
+        can.Message(arbitration_id=0x701, is_remote_frame=True, dlc=1, is_extended_id=False),
+    ]
+    for msg in sent:
+        send(msg)
+        got = other.recv(RECV_TIMEOUT_S)
+        assert got is not None
+        assert message_fields(got) == message_fields(msg)
+    send_frame(0x201, b"\x00\x01\x02\x03")
+    got = other.recv(RECV_TIMEOUT_S)
+    assert got is not None
+    assert (got.arbitration_id, bytes(got.data)) == (0x201, b"\x00\x01\x02\x03")
+    assert recv(0.05) is None  # none of the master's own four came back
+    other.send(sent[0])
+    mine = recv(RECV_TIMEOUT_S)
+    assert mine is not None
+    assert message_fields(mine) == message_fields(sent[0])
+
+
+@pytest.mark.realtime_udp
+def test_a_udp_bus_with_receive_filters_stays_on_python_can() -> None:
+    bus = can.Bus(
+        interface="udp_multicast",
+        channel=GROUP,
+        port=PORT,
+        can_filters=[{"can_id": 0x181, "can_mask": 0x7FF}],
+    )
+    try:
+        assert fast_path(bus) is FastPath.PYTHON_CAN
+        assert message_receiver(bus) == bus.recv
+    finally:
+        bus.shutdown()
