@@ -44,7 +44,9 @@ from daemon.config import RealtimeConfig, SiteConfig, TickClock
 from daemon.config_job import JobConfig
 from daemon.cpu_placement import cpus_beside_calling_thread, move_calling_thread
 from daemon.job_build import build_job, warm_up
+from daemon.realtime import thread_policy
 from daemon.recording import Recorder
+from daemon.recording_child import WriterPriority
 from daemon.recording_layout import METADATA_JOB, METADATA_SITE
 from daemon.tick_loop import JobOutcome, StopFlag, TickLoop
 from drivers.base import DriveProtocol, create_protocol
@@ -90,6 +92,20 @@ def make_clock(site: SiteConfig) -> Clock:
     if site.tick.clock is TickClock.LOCKSTEP:
         return LockstepClock()
     return RealtimeClock(spin_s=tick_spin_s(site.realtime))
+
+
+def writer_priority(clock: TickClock) -> WriterPriority:
+    """How the recorder's writer yields the CPU to the calling thread (the tick's): at
+    SCHED_IDLE for a real-time tick that runs SCHED_OTHER (a nice +10 writer held such a
+    tick off its CPU for up to 2.4 ms: :class:`~daemon.recording_child.WriterPriority`),
+    at nice +10 otherwise (SCHED_FIFO preempts it anyway; lockstep waits for it). Not for
+    the tick."""
+    if clock is TickClock.LOCKSTEP:
+        return WriterPriority.NICE
+    policy, _priority = thread_policy()
+    if policy in ("SCHED_FIFO", "SCHED_RR"):
+        return WriterPriority.NICE
+    return WriterPriority.IDLE
 
 
 def tick_spin_s(config: RealtimeConfig) -> float:
@@ -170,6 +186,7 @@ def run_job(
     proto = sess.protocol
     period = sess.site.tick.period_s
     lockstep = sess.site.tick.clock is TickClock.LOCKSTEP
+    priority = writer_priority(sess.site.tick.clock)  # the calling thread is the tick's
     sess.loop.enable_after_servo_off()  # the previous job's normal end disabled them
     measure_exchanges(proto, period, lockstep=lockstep)
     q_now = (
@@ -188,6 +205,7 @@ def run_job(
             records,
             full_ring_wait_s=wait_s,
             avoid_cpus=sess.site.realtime.cpu_affinity,
+            writer_priority=priority,
         )
 
     def finish_supervised(finish: Callable[[], None]) -> None:

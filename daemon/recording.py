@@ -70,7 +70,7 @@ from typing import Final, Self
 
 from mcap.writer import CompressionType
 
-from daemon.recording_child import ChildSpec, Message, child_main
+from daemon.recording_child import ChildSpec, Message, WriterPriority, child_main
 from daemon.recording_layout import (
     TICK_WIDTH,
     TRUTH_D,
@@ -288,6 +288,7 @@ class Recorder:
         finish_timeout_s: float = 30.0,
         full_ring_wait_s: float = 0.0,
         avoid_cpus: Iterable[int] = (),
+        writer_priority: WriterPriority = WriterPriority.NICE,
         _disk_full_after_bytes: int | None = None,
         _writer_start_delay_s: float = 0.0,
     ) -> None:
@@ -295,8 +296,9 @@ class Recorder:
         ``path`` and written the header, schemas, channels and metadata.
 
         ``avoid_cpus``: CPUs the writer process must not run on (the tick's:
-        :mod:`daemon.cpu_placement`). Ring sizes are rounded up to powers of two.
-        ``full_ring_wait_s`` is for lockstep,
+        :mod:`daemon.cpu_placement`); ``writer_priority``: how it yields the CPU to the
+        daemon (:class:`~daemon.recording_child.WriterPriority`). Ring sizes are rounded up
+        to powers of two. ``full_ring_wait_s`` is for lockstep,
         where the tick may wait: a producer that finds a ring full waits up to that long for
         the writer to free a slot before it drops the sample (0, for real time: it drops at
         once). The writer cannot keep up with a lockstep job that runs several times faster
@@ -360,6 +362,7 @@ class Recorder:
             disk_full_after_bytes=_disk_full_after_bytes,
             start_delay_s=_writer_start_delay_s,
             avoid_cpus=frozenset(avoid_cpus),
+            priority=writer_priority,
         )
         self.startup_s = self._start_writer(spec, layout, start_timeout_s)
         _LIVE.add(self)

@@ -39,6 +39,7 @@ import pickle
 import signal
 import time
 from dataclasses import dataclass
+from enum import Enum
 from multiprocessing.connection import Connection
 from typing import Final, cast
 
@@ -101,6 +102,21 @@ Message = tuple[object, ...]
 log_ns, dropped_truth)``."""
 
 
+class WriterPriority(Enum):
+    """How the writer process yields the CPU to the daemon (:func:`_lower_priority`)."""
+
+    NICE = "nice"
+    """SCHED_OTHER at nice +:data:`WRITER_NICE`: for a tick thread under SCHED_FIFO, which
+    preempts it anyway; the writer keeps a fair share beside other work of the machine."""
+    IDLE = "idle"
+    """SCHED_IDLE: for a real-time tick under SCHED_OTHER. The kernel's fair scheduler
+    (EEVDF) lets a woken thread preempt the running one only if the woken one has not had
+    more than its share, so a tick thread that sleeps and wakes 1 000 times a second could
+    wait behind a nice +10 writer until the writer's slice ended (up to 2.4 ms, measured:
+    docs/BENCHMARKS.md); a SCHED_IDLE task is preempted by any other at once. It then
+    runs on the CPU time nothing else wants: its rings hold seconds of data."""
+
+
 @dataclass(frozen=True, slots=True)
 class ChildSpec:
     """Everything the writer process needs (picklable)."""
@@ -121,6 +137,8 @@ class ChildSpec:
     """For tests: wait this long between opening the file and saying ready (a slow start)."""
     avoid_cpus: frozenset[int] = frozenset()
     """CPUs the writer must not run on (the tick's): :func:`daemon.cpu_placement.leave_cpus`."""
+    priority: WriterPriority = WriterPriority.NICE
+    """How the writer yields the CPU (:class:`WriterPriority`)."""
 
 
 def _tick_template() -> str:
@@ -579,9 +597,11 @@ WRITER_NICE: Final = 10
 else runs at the default priority (its rings hold seconds of data)."""
 
 
-def _lower_priority() -> None:
-    """Drop SCHED_FIFO/SCHED_RR inherited from the daemon and add :data:`WRITER_NICE`
-    (lowering a priority is always allowed)."""
+def _lower_priority(priority: WriterPriority) -> None:
+    """Drop SCHED_FIFO/SCHED_RR inherited from the daemon and add :data:`WRITER_NICE`,
+    then, for :attr:`WriterPriority.IDLE`, move to SCHED_IDLE (lowering a priority is
+    always allowed; a refusal leaves the writer at nice +10). Call it before the process
+    starts threads: they inherit it."""
     try:
         if os.sched_getscheduler(0) != os.SCHED_OTHER:
             os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
@@ -589,13 +609,16 @@ def _lower_priority() -> None:
         pass
     with contextlib.suppress(OSError):
         os.nice(WRITER_NICE)
+    if priority is WriterPriority.IDLE:
+        with contextlib.suppress(OSError, AttributeError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
 def child_main(spec: ChildSpec, segment: Segment, inbox: Connection, outbox: Connection) -> None:
     """The writer process's body (see the module docstring). Not for the tick."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _lower_priority()
+    _lower_priority(spec.priority)
     leave_cpus(spec.avoid_cpus)
     views: RingViews | None = None
     try:
