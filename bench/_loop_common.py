@@ -27,7 +27,7 @@ import numpy as np
 from daemon.config import SiteConfig, default_site_data, parse_site
 from daemon.config_job import JobConfig, parse_job
 from daemon.job_build import build_job
-from daemon.job_runner import run_idle
+from daemon.job_runner import run_idle, writer_priority
 from daemon.recording import Recorder
 from daemon.recording_layout import (
     COMPUTE_US,
@@ -114,6 +114,7 @@ def bench_site(
     options: Mapping[str, object] | None = None,
     generous_overrun_budget: bool = True,
     feedback_deadline_fraction: float = 0.5,
+    tick_cpus: tuple[int, ...] = (),
 ) -> SiteConfig:
     """A copy of the default site with ``tick.clock``, ``emulator.timing`` and the bus set.
 
@@ -121,6 +122,7 @@ def bench_site(
     (20 -> 200 ms) and heartbeat consumer timeout (150 -> 1000 ms), so that a benchmark
     job on a noisy shared machine runs to its end instead of faulting on the first stall
     (misses are still counted and classified); the job length limit is raised to 1 h.
+    ``tick_cpus``: the tick thread's ``realtime.cpu_affinity`` (default: the site's).
     """
     data = default_site_data()
     bus = dict(data["bus"])
@@ -134,6 +136,8 @@ def bench_site(
     data["tick"] = tick
     data["emulator"] = {"timing": emulator_timing}
     data["job_limits"] = {"max_duration_s": 3600.0}
+    if tick_cpus:
+        data["realtime"] = {**dict(data.get("realtime") or {}), "cpu_affinity": list(tick_cpus)}
     if generous_overrun_budget:
         data["overrun"] = {
             "max_consecutive_misses": 1_000_000,
@@ -235,7 +239,13 @@ def run_bench_job(
         built = build_job(job, site, (proto.positions_rad[0], proto.positions_rad[1]))
         rec = recorder
         if rec is None and results_dir is not None:
-            rec = Recorder(results_dir / f"{job.name}.mcap", {METADATA_JOB: {"name": job.name}})
+            rec = Recorder(
+                results_dir / f"{job.name}.mcap",
+                {METADATA_JOB: {"name": job.name}},
+                # as daemon.job_runner's recorder
+                avoid_cpus=site.realtime.cpu_affinity,
+                writer_priority=writer_priority(site.tick.clock),
+            )
         # Whatever the loop collects before its first tick (freeze_gc) has nothing left to
         # traverse: a full collection holds the GIL for 15-30 ms here, longer than the
         # drives' 20 ms RPDO timeout. gc.freeze() itself is O(1).

@@ -77,6 +77,7 @@ from bare_loop import start_process
 from daemon.config import SiteConfig
 from daemon.job_build import build_job
 from daemon.job_runner import run_job
+from daemon.realtime import apply_tick_thread
 from daemon.recording import read_recording
 from daemon.tick_loop import SPIN_UP_S, JobStatus
 from sim_bus.emulator_process import emulator_process
@@ -99,10 +100,12 @@ def bench_session(
     emulator_stats: dict[str, float] | None = None,
     *,
     co_schedule: bool = True,
+    emulator_cpus: frozenset[int] = frozenset(),
 ) -> Iterator[Session]:
     """A brought-up session: the emulator in this process (virtual) or in another one
-    (under SCHED_FIFO ``fifo`` if > 0). ``emulator_stats`` is filled with the emulator's
-    statistics (bus, SYNC answer times) when the session ends."""
+    (under SCHED_FIFO ``fifo`` if > 0, on ``emulator_cpus`` if given). ``emulator_stats``
+    is filled with the emulator's statistics (bus, SYNC answer times) when the session
+    ends."""
     out = emulator_stats if emulator_stats is not None else {}
     if bus == "virtual":
         with session(site, co_schedule=co_schedule) as sess:
@@ -115,7 +118,9 @@ def bench_session(
                     out.update(sess.emulator.grid_answers.summary_us(prefix="grid_"))
     else:
         with (
-            emulator_process(site.bus, emulator_config(site), sched_fifo_priority=fifo) as stats,
+            emulator_process(
+                site.bus, emulator_config(site), sched_fifo_priority=fifo, cpus=emulator_cpus
+            ) as stats,
             session(site, emulate=False) as sess,
         ):
             yield sess
@@ -130,11 +135,15 @@ def realtime_run(
     fifo: int = 0,
     keep_dir: Path | None = None,
     shipped_budget: bool = False,
+    tick_cpu: int | None = None,
+    emulator_cpu: int | None = None,
 ) -> dict[str, object]:
     """One real-time job with the recorder on, and the bare loop next to it (all processes
     under SCHED_FIFO ``fifo`` when > 0). ``keep_dir``: write the recording there and keep
     it (default: a temporary directory). ``shipped_budget``: the shipped overrun budget
-    and drive timeouts, so that a stall faults the job as it would in service."""
+    and drive timeouts, so that a stall faults the job as it would in service.
+    ``tick_cpu`` / ``emulator_cpu``: pin the tick thread (the site's
+    ``realtime.cpu_affinity``) / the emulator's process to that CPU."""
     policy = set_fifo(fifo)
     interface, channel = BUS_CHANNELS[bus]
     site = bench_site(
@@ -142,6 +151,7 @@ def realtime_run(
         channel=channel,
         feedback_deadline_fraction=feedback_fraction,
         generous_overrun_budget=not shipped_budget,
+        tick_cpus=(tick_cpu,) if tick_cpu is not None else (),
     )
     period = site.tick.period_s
     job = hold_job(site, duration_s, smdob=False)
@@ -150,8 +160,18 @@ def realtime_run(
     emulator_stats: dict[str, float] = {}
     with (
         tempfile.TemporaryDirectory() as tmp,
-        bench_session(site, bus, fifo, emulator_stats) as sess,
+        bench_session(
+            site,
+            bus,
+            fifo,
+            emulator_stats,
+            emulator_cpus=frozenset({emulator_cpu}) if emulator_cpu is not None else frozenset(),
+        ) as sess,
     ):
+        # the site's real-time settings on the tick thread (this one), as the service
+        # applies them (daemon.service): after the emulator and the bare loop started,
+        # which would otherwise inherit the tick's CPU pinning
+        tick_realtime = apply_tick_thread(site.realtime) if tick_cpu is not None else None
         cpu_before = cpu_seconds()
         outcome, _ = run_bench_job(
             sess,
@@ -188,6 +208,9 @@ def realtime_run(
         },
         "late_feedback_fraction": round(outcome.feedback_timeouts / max(1, outcome.ticks), 5),
         "scheduling": policy,
+        "tick_cpu": tick_cpu,
+        "tick_realtime": tick_realtime.summary() if tick_realtime is not None else None,
+        "emulator_cpu": emulator_cpu,
         "status": outcome.status.value,
         "reason": outcome.reason,
         "ticks": outcome.ticks,
@@ -328,6 +351,15 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="realtime: the shipped overrun budget and drive timeouts (default: raised)",
     )
+    parser.add_argument(
+        "--tick-cpu", type=int, default=None, help="realtime: pin the tick thread to this CPU"
+    )
+    parser.add_argument(
+        "--emulator-cpu",
+        type=int,
+        default=None,
+        help="realtime, udp/socketcan: pin the emulator's process to this CPU",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.mode == "lockstep":
@@ -342,6 +374,8 @@ def main(argv: list[str] | None = None) -> int:
                 args.fifo,
                 args.keep_recording,
                 args.shipped_budget,
+                args.tick_cpu,
+                args.emulator_cpu,
             ),
             args.json,
         )
