@@ -6,7 +6,11 @@
   calling thread only, with ``SCHED_RESET_ON_FORK`` so that threads the tick thread
   creates later (the recorder's writer) start as ``SCHED_OTHER``;
 * the site's ``realtime.cpu_affinity`` for the calling thread;
-* ``mlockall(MCL_CURRENT | MCL_FUTURE)`` when ``realtime.lock_memory`` (process-wide).
+* ``mlockall(MCL_CURRENT | MCL_FUTURE)`` when ``realtime.lock_memory`` (process-wide);
+* a timer slack of :data:`TICK_TIMER_SLACK_NS` for the calling thread, always: under
+  SCHED_OTHER the tick's timed sleep would otherwise end up to Linux's default 50 µs late
+  (its wake-up lateness p50 fell from 65-70 to 15-17 µs, docs/BENCHMARKS.md); SCHED_FIFO
+  threads have no slack anyway.
 
 Every request is then *read back* (``os.sched_getscheduler``, ``os.sched_getparam``,
 ``os.sched_getaffinity``, ``VmLck`` of ``/proc/self/status``): a call that returned
@@ -42,9 +46,12 @@ from daemon.kernel_rt import (
     kernel_threads_running,
     kernel_warning,
 )
+from hilcore.timer_slack import set_timer_slack_ns, timer_slack_ns
 
 MCL_CURRENT: Final = 1
 MCL_FUTURE: Final = 2
+TICK_TIMER_SLACK_NS: Final = 1000
+"""The tick thread's timer slack (``PR_SET_TIMERSLACK``): 1 µs."""
 
 _POLICY_NAMES: Final = {
     os.SCHED_OTHER: "SCHED_OTHER",
@@ -80,6 +87,8 @@ class RealtimeReport:
     kernel_preemption: Preemption = Preemption.UNKNOWN
     kernel_threads: tuple[str, ...] = ()
     """Running kernel threads known to hold a CPU for long (:mod:`daemon.kernel_rt`)."""
+    timer_slack_ns: int | None = None
+    """The tick thread's timer slack as read back (None: not readable)."""
 
     @property
     def kernel_warning(self) -> str:
@@ -118,6 +127,7 @@ class RealtimeReport:
                 "cpu_affinity": list(self.cpus),
                 "memory_locked": self.memory_locked,
                 "locked_kib": self.locked_kib,
+                "timer_slack_ns": self.timer_slack_ns,
             },
             "freeze_gc": self.freeze_gc,
             "complete": self.complete,
@@ -141,6 +151,7 @@ class RealtimeReport:
             "cpu_affinity": ",".join(map(str, self.cpus)),
             "memory_locked": str(self.memory_locked).lower(),
             "freeze_gc": str(self.freeze_gc).lower(),
+            "timer_slack_ns": "" if self.timer_slack_ns is None else str(self.timer_slack_ns),
             "complete": str(self.complete).lower(),
             "errors": "; ".join(f"{k}: {v}" for k, v in sorted(self.errors.items())),
             "kernel_preemption": self.kernel_preemption.value,
@@ -200,6 +211,7 @@ def read_back(report: RealtimeReport) -> None:
     except OSError as exc:
         report.errors.setdefault("read_back", _errno_text(exc))
     report.locked_kib = _locked_kib()
+    report.timer_slack_ns = timer_slack_ns()
     report.kernel_preemption = kernel_preemption()
     report.kernel_threads = kernel_threads_running()
 
@@ -235,6 +247,7 @@ def apply_tick_thread(
             os.sched_setaffinity(0, set(config.cpu_affinity))
         except OSError as exc:
             report.errors["cpu_affinity"] = _errno_text(exc)
+    set_timer_slack_ns(TICK_TIMER_SLACK_NS)
     locked_ok = False
     if config.lock_memory:
         code = mlockall(MCL_CURRENT | MCL_FUTURE)

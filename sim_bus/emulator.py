@@ -60,7 +60,6 @@ is for in-process tests and never goes on the bus.
 
 from __future__ import annotations
 
-import ctypes
 import errno
 import gc
 import math
@@ -79,6 +78,7 @@ from drivers.bus_io import frame_sender, message_receiver
 from drivers.cia402 import objects as o
 from drivers.config import BusConfig, DriveRole
 from hilcore.errors import ConfigError, SmdobError
+from hilcore.timer_slack import set_timer_slack_ns
 from sim_bus.answer_timing import AnswerTimes, HandOnLateness
 from sim_bus.bus_timing import BusStatistics, BusTimingModel, TransmitScheduler
 from sim_bus.config import DriveIdentity, EmulatorConfig, TimingMode
@@ -132,10 +132,6 @@ wake-up from ``select``), which was most of the answer time (docs/BENCHMARKS.md)
 TIMER_SLACK_NS: Final = 1000
 """Real time: the emulator process's timer slack (``PR_SET_TIMERSLACK``; Linux's default is
 50 µs), so that a TPDO is handed on within microseconds of the end of its wire time."""
-
-
-PR_SET_TIMERSLACK: Final = 29
-"""``prctl`` option (linux/prctl.h)."""
 
 LINK_DOWN_RETRY_S = 0.01
 """How long the emulator waits before reading again from an interface that is down."""
@@ -891,16 +887,6 @@ def open_bus(bus_config: BusConfig) -> can.BusABC:
         **options,  # type: ignore[arg-type]
     )
     return bus
-
-
-def set_timer_slack_ns(slack_ns: int) -> bool:
-    """Set this thread's timer slack (``prctl(PR_SET_TIMERSLACK)``; threads started later
-    inherit it); False where that is not available (not Linux). Not for the tick."""
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        return int(libc.prctl(PR_SET_TIMERSLACK, ctypes.c_ulong(slack_ns), 0, 0, 0)) == 0
-    except (OSError, AttributeError):
-        return False
 
 
 def run_emulator_process(

@@ -17,7 +17,13 @@ from collections.abc import Callable
 import pytest
 
 from daemon.config import RealtimeConfig
-from daemon.realtime import RealtimeReport, apply_tick_thread, thread_policy
+from daemon.realtime import (
+    TICK_TIMER_SLACK_NS,
+    RealtimeReport,
+    apply_tick_thread,
+    thread_policy,
+)
+from hilcore.timer_slack import timer_slack_ns
 
 
 def on_thread(fn: Callable[[], object]) -> object:
@@ -42,6 +48,18 @@ def test_nothing_asked_reports_the_default_policy_and_is_complete() -> None:
     assert meta["policy"] == "SCHED_OTHER"
     assert all(isinstance(v, str) for v in meta.values())
     json.dumps(report.as_dict())
+
+
+def test_the_tick_thread_gets_a_timer_slack_of_one_microsecond_and_only_it() -> None:
+    """Under SCHED_OTHER a timed sleep may end up to the timer slack late (Linux's
+    default 50 µs): the tick thread asks for 1 µs; the caller's thread keeps its own."""
+    before = timer_slack_ns()
+    report = on_thread(lambda: apply_tick_thread(RealtimeConfig()))
+    assert isinstance(report, RealtimeReport)
+    assert report.timer_slack_ns == TICK_TIMER_SLACK_NS == 1000
+    assert report.as_dict()["obtained"]["timer_slack_ns"] == 1000  # type: ignore[index]
+    assert report.metadata()["timer_slack_ns"] == "1000"
+    assert timer_slack_ns() == before
 
 
 def test_fifo_request_is_read_back_on_the_tick_thread_only() -> None:

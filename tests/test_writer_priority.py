@@ -21,9 +21,9 @@ SCHED_IDLE = getattr(os, "SCHED_IDLE", 5)
 def writer_threads_policies(pid: int) -> dict[int, tuple[int, int]]:
     """Every thread of process ``pid``: (scheduling policy, nice)."""
     out: dict[int, tuple[int, int]] = {}
-    for name in os.listdir(f"/proc/{pid}/task"):
-        tid = int(name)
-        fields = Path(f"/proc/{pid}/task/{tid}/stat").read_text().rsplit(")", 1)[1].split()
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        tid = int(task.name)
+        fields = (task / "stat").read_text().rsplit(")", 1)[1].split()
         out[tid] = (os.sched_getscheduler(tid), int(fields[16]))  # field 19: nice
     return out
 
