@@ -171,7 +171,7 @@ def realtime_run(
         # the site's real-time settings on the tick thread (this one), as the service
         # applies them (daemon.service): after the emulator and the bare loop started,
         # which would otherwise inherit the tick's CPU pinning
-        tick_realtime = apply_tick_thread(site.realtime) if tick_cpu is not None else None
+        tick_realtime = apply_tick_thread(site.realtime)
         cpu_before = cpu_seconds()
         outcome, _ = run_bench_job(
             sess,
@@ -209,7 +209,7 @@ def realtime_run(
         "late_feedback_fraction": round(outcome.feedback_timeouts / max(1, outcome.ticks), 5),
         "scheduling": policy,
         "tick_cpu": tick_cpu,
-        "tick_realtime": tick_realtime.summary() if tick_realtime is not None else None,
+        "tick_realtime": tick_realtime.summary(),
         "emulator_cpu": emulator_cpu,
         "status": outcome.status.value,
         "reason": outcome.reason,

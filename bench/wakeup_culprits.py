@@ -11,7 +11,8 @@ reached a preemption point: on a kernel built without full preemption (``PREEMPT
 ``PREEMPT_VOLUNTARY``) a task inside the kernel, a kernel thread above all, keeps the CPU
 until then whatever the waiting thread's priority.
 
-    .venv/bin/python bench/wakeup_culprits.py [--threshold-us 150] [--json] -- COMMAND...
+    .venv/bin/python bench/wakeup_culprits.py [--threshold-us 150] [--json] [--keep-trace F] \
+        -- COMMAND...
     .venv/bin/python bench/wakeup_culprits.py -- tools/run-realtime-smoke -q -k 5_s_hold
 
 Needs root and a mounted tracefs (``/sys/kernel/tracing``); the tracer's settings are put
@@ -24,6 +25,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import re
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -201,6 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--min-wake-ups", type=int, default=100, help="threads reported")
     parser.add_argument("--json", action="store_true", help="one JSON line per thread")
+    parser.add_argument(
+        "--keep-trace", type=Path, default=None, help="also copy the raw trace to this file"
+    )
     parser.add_argument("command", nargs=argparse.REMAINDER, help="-- COMMAND [ARGS...]")
     args = parser.parse_args(argv)
     command = args.command[1:] if args.command[:1] == ["--"] else args.command
@@ -211,6 +216,8 @@ def main(argv: list[str] | None = None) -> int:
         trace = Path(tmp) / "trace.txt"
         with tracing(trace):
             status = subprocess.call(command)
+        if args.keep_trace is not None:
+            shutil.copyfile(trace, args.keep_trace)
         threads = analyse(trace, threshold_s, every_class=args.every_class)
         records = report(threads, threshold_s, args.min_wake_ups)
     if args.json:
