@@ -26,8 +26,8 @@ import numpy as np
 
 from daemon.config import SiteConfig, default_site_data, parse_site
 from daemon.config_job import JobConfig, parse_job
-from daemon.job_build import build_job
-from daemon.job_runner import run_idle, writer_priority
+from daemon.job_build import BuiltJob, build_job
+from daemon.job_runner import supervised, writer_priority
 from daemon.recording import Recorder
 from daemon.recording_layout import (
     COMPUTE_US,
@@ -214,9 +214,9 @@ def run_bench_job(
     recorder: Recorder | MemoryRecorder | None = None,
     on_start: Callable[[], None] | None = None,
 ) -> tuple[JobOutcome, Recorder | MemoryRecorder | None]:
-    """Run ``job`` as a daemon would: the drives supervised by an idle thread
-    (:func:`daemon.job_runner.run_idle`) while the job is built, the recorder opened and
-    the heap collected and frozen; then the tick loop on this thread.
+    """Run ``job`` as a daemon would: the drives supervised by this thread
+    (:func:`daemon.job_runner.supervised`) while a helper builds the job and opens the
+    recorder; the heap frozen; then the tick loop on this thread.
 
     ``results_dir`` set: a :class:`Recorder` writes ``results_dir/<name>.mcap``;
     ``recorder`` given: that one; neither: no recording. ``on_start`` is called just
@@ -225,17 +225,9 @@ def run_bench_job(
     proto = sess.drives.protocol
     site = sess.drives.site
     period = site.tick.period_s
-    stop_idle = threading.Event()
-    idle = threading.Thread(target=run_idle, args=(proto, stop_idle, period / 2), daemon=True)
-    # The preparation (scipy's observer design, the recorder's start) holds the GIL for
-    # tens of ms at the default switch interval, longer than the shipped 20 ms RPDO
-    # timeout of the drives: give the supervising thread the GIL often, as
-    # daemon.job_runner.supervised does.
-    switch_interval = sys.getswitchinterval()
-    sys.setswitchinterval(min(switch_interval, period / 4))
-    idle.start()
-    try:
-        time.sleep(0.05)  # a few idle exchanges: fresh positions
+    priority = writer_priority(site.tick.clock)  # this thread is the tick's
+
+    def prepare() -> tuple[BuiltJob, Recorder | MemoryRecorder | None]:
         built = build_job(job, site, (proto.positions_rad[0], proto.positions_rad[1]))
         rec = recorder
         if rec is None and results_dir is not None:
@@ -244,16 +236,20 @@ def run_bench_job(
                 {METADATA_JOB: {"name": job.name}},
                 # as daemon.job_runner's recorder
                 avoid_cpus=site.realtime.cpu_affinity,
-                writer_priority=writer_priority(site.tick.clock),
+                writer_priority=priority,
             )
-        # Whatever the loop collects before its first tick (freeze_gc) has nothing left to
-        # traverse: a full collection holds the GIL for 15-30 ms here, longer than the
-        # drives' 20 ms RPDO timeout. gc.freeze() itself is O(1).
-        gc.freeze()
-    finally:
-        stop_idle.set()
-        idle.join()
-        sys.setswitchinterval(switch_interval)
+        return built, rec
+
+    # As the daemon does (daemon.job_runner.supervised): the preparation (scipy's observer
+    # design, the recorder's start) on a helper thread, off a pinned tick thread's CPU,
+    # while this thread keeps the drives supervised; a few idle exchanges first for fresh
+    # positions.
+    supervised(proto, period, lambda: time.sleep(0.05))
+    built, rec = supervised(proto, period, prepare)
+    # Whatever the loop collects before its first tick (freeze_gc) has nothing left to
+    # traverse: a full collection holds the GIL for 15-30 ms here, longer than the
+    # drives' 20 ms RPDO timeout. gc.freeze() itself is O(1).
+    gc.freeze()
     if on_start is not None:
         on_start()
     outcome = sess.drives.loop.run_job(built, threading.Event(), cast("Recorder | None", rec))
