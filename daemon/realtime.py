@@ -46,11 +46,11 @@ from daemon.kernel_rt import (
     kernel_threads_running,
     kernel_warning,
 )
-from hilcore.timer_slack import set_timer_slack_ns, timer_slack_ns
+from hilcore.timer_slack import REALTIME_TIMER_SLACK_NS, set_timer_slack_ns, timer_slack_ns
 
 MCL_CURRENT: Final = 1
 MCL_FUTURE: Final = 2
-TICK_TIMER_SLACK_NS: Final = 1000
+TICK_TIMER_SLACK_NS: Final = REALTIME_TIMER_SLACK_NS
 """The tick thread's timer slack (``PR_SET_TIMERSLACK``): 1 µs."""
 
 _POLICY_NAMES: Final = {

@@ -150,7 +150,7 @@ def frame_sender(bus: can.BusABC) -> FrameSender:
     sock = _raw_socketcan(bus)
     if sock is not None:
         return _socketcan_frame_sender(sock)
-    udp = lean_udp_multicast(bus) if udp_multicast_eligible(bus) else None
+    udp = lean_udp_multicast(bus)  # None unless a plain udp_multicast bus
     if udp is not None:
         return udp.send_frame
     send = message_sender(bus)

@@ -14,6 +14,8 @@ from typing import Final
 
 PR_SET_TIMERSLACK: Final = 29
 PR_GET_TIMERSLACK: Final = 30
+REALTIME_TIMER_SLACK_NS: Final = 1000
+"""The timer slack the real-time tick and the real-time emulator ask for: 1 µs."""
 
 
 def set_timer_slack_ns(slack_ns: int) -> bool:

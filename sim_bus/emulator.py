@@ -78,7 +78,7 @@ from drivers.bus_io import frame_sender, message_receiver
 from drivers.cia402 import objects as o
 from drivers.config import BusConfig, DriveRole
 from hilcore.errors import ConfigError, SmdobError
-from hilcore.timer_slack import set_timer_slack_ns
+from hilcore.timer_slack import REALTIME_TIMER_SLACK_NS, set_timer_slack_ns
 from sim_bus.answer_timing import AnswerTimes, HandOnLateness
 from sim_bus.bus_timing import BusStatistics, BusTimingModel, TransmitScheduler
 from sim_bus.config import DriveIdentity, EmulatorConfig, TimingMode
@@ -129,7 +129,7 @@ SYNC_SPIN_S: Final = 100e-6
 expected instant it waits for the SYNC awake (:attr:`ArmEmulator.sync_spin_s`). Asleep, the SYNC's
 handling began 70-80 µs after its receipt at the median on this project's VM (its
 wake-up from ``select``), which was most of the answer time (docs/BENCHMARKS.md)."""
-TIMER_SLACK_NS: Final = 1000
+TIMER_SLACK_NS: Final = REALTIME_TIMER_SLACK_NS
 """Real time: the emulator process's timer slack (``PR_SET_TIMERSLACK``; Linux's default is
 50 µs), so that a TPDO is handed on within microseconds of the end of its wire time."""
 
