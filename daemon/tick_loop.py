@@ -352,9 +352,13 @@ class TickLoop:
         proto.command_torque_nm[i1] = 0.0
         proto.command_torque_nm[i2] = 0.0
         built.step.filter.reset(proto.positions_rad[i1], proto.positions_rad[i2])
-        deadline = self.clock.start()
-        p = self._pipeline(built, recorder, deadline, spin_up_s)
+        # Every stage is built before the job's time axis starts, whose origin is the first
+        # tick's deadline (job time 0, what Clock.start returns): building them took about
+        # 0.5 ms, and started before, the job's first ticks woke that much late and up to
+        # four in a row missed their feedback deadline (docs/BENCHMARKS.md, "Sixth pass").
+        p = self._pipeline(built, recorder, 0.0, spin_up_s)
         self._live = p
+        p.state.deadline_s = self.clock.start()
         state = p.state
         latch = p.latch
         try:

@@ -203,6 +203,41 @@ def test_missed_periods_skipped_and_counted_with_true_elapsed_time(tmp_path: Pat
     assert len(k) == proto.ticks  # one loop iteration per SYNC, no catch-up burst
 
 
+class SlowSetupClock(LateClock):
+    """:class:`LateClock` whose simulated time also passes outside the waits
+    (:meth:`spend`), as the wall clock does while the loop builds a job's stages."""
+
+    __slots__ = ()
+
+    def spend(self, seconds: float) -> None:
+        self._t += seconds
+
+
+def test_building_the_stages_does_not_make_the_first_ticks_late(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Building the job's stages takes wall time (about 0.5 ms here, more under load). The
+    job's time axis starts after it, so the first tick is on time: started before, the
+    first ticks woke that much late, and in real time against the emulator up to four in a
+    row missed their feedback deadline, which faulted jobs at their start."""
+    clock = SlowSetupClock({})
+    build = TickLoop._pipeline
+
+    def slow_build(self: TickLoop, *args: object, **kwargs: object) -> object:
+        pipeline = build(self, *args, **kwargs)  # type: ignore[arg-type]
+        clock.spend(0.0055)  # 5.5 periods
+        return pipeline
+
+    monkeypatch.setattr(TickLoop, "_pipeline", slow_build)
+    rec = Recorder(tmp_path / "r.mcap")
+    _, out = run(FakeDrives(), clock, recorder=rec)
+    assert out.status is JobStatus.COMPLETED, out  # type: ignore[attr-defined]
+    assert out.missed_deadlines == 0  # type: ignore[attr-defined]
+    timing = read_recording(tmp_path / "r.mcap").timing
+    assert timing["tick"][0] == 0
+    assert timing["lateness_us"][0] == 0.0
+
+
 class MovingDrives(FakeDrives):
     """Joint 1 moves at ``speed_rad_s``: one period's worth at every tick with complete
     feedback, as the lockstep emulator's plant steps one period per SYNC (so it does not
