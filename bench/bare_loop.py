@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import gc
 import multiprocessing as mp
+import os
 import sys
 import time
 from multiprocessing.connection import Connection
@@ -98,8 +99,12 @@ def bare_loop(period_s: float, ticks: int) -> BareResult:
     return BareResult(lateness, cpu_us, wait_us, missed, deadline_mono, wake_mono)
 
 
-def _child(period_s: float, ticks: int, go: Event, conn: Connection, fifo: int) -> None:
+def _child(
+    period_s: float, ticks: int, go: Event, conn: Connection, fifo: int, cpus: frozenset[int]
+) -> None:
     set_fifo(fifo)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
     go.wait()
     conn.send(tuple(bare_loop(period_s, ticks)))
     conn.close()
@@ -108,15 +113,18 @@ def _child(period_s: float, ticks: int, go: Event, conn: Connection, fifo: int) 
 class BareLoopProcess:
     """A bare loop in a spawned process that starts when :meth:`go` is called."""
 
-    def __init__(self, period_s: float, duration_s: float, fifo: int = 0) -> None:
-        """Spawn the process (it waits for :meth:`go`). Not for the tick."""
+    def __init__(
+        self, period_s: float, duration_s: float, fifo: int = 0, cpus: frozenset[int] = frozenset()
+    ) -> None:
+        """Spawn the process (it waits for :meth:`go`; pinned to ``cpus`` if given). Not for
+        the tick."""
         ctx = mp.get_context("spawn")
         self._go = ctx.Event()
         self._recv, send = ctx.Pipe(duplex=False)
         ticks = max(1, round(duration_s / period_s))
         self._proc: BaseProcess = ctx.Process(
             target=_child,
-            args=(period_s, ticks, self._go, send, fifo),
+            args=(period_s, ticks, self._go, send, fifo, cpus),
             name="bare-loop",
             daemon=True,
         )
@@ -137,10 +145,12 @@ class BareLoopProcess:
         return result
 
 
-def start_process(period_s: float, duration_s: float, fifo: int = 0) -> BareLoopProcess:
+def start_process(
+    period_s: float, duration_s: float, fifo: int = 0, cpus: frozenset[int] = frozenset()
+) -> BareLoopProcess:
     """Spawn a bare loop of ``duration_s`` (call ``.go()`` to start it, ``.result()`` after);
-    ``fifo`` > 0: under SCHED_FIFO at that priority."""
-    return BareLoopProcess(period_s, duration_s, fifo)
+    ``fifo`` > 0: under SCHED_FIFO at that priority; ``cpus``: pinned to them."""
+    return BareLoopProcess(period_s, duration_s, fifo, cpus)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -137,6 +137,7 @@ def realtime_run(
     shipped_budget: bool = False,
     tick_cpu: int | None = None,
     emulator_cpu: int | None = None,
+    bare_cpu: int | None = None,
 ) -> dict[str, object]:
     """One real-time job with the recorder on, and the bare loop next to it (all processes
     under SCHED_FIFO ``fifo`` when > 0). ``keep_dir``: write the recording there and keep
@@ -156,7 +157,8 @@ def realtime_run(
     period = site.tick.period_s
     job = hold_job(site, duration_s, smdob=False)
     wall_s = duration_s + SPIN_UP_S + 0.05
-    bare_proc = start_process(period, wall_s, fifo) if bare else None
+    bare_cpus = frozenset({bare_cpu}) if bare_cpu is not None else frozenset()
+    bare_proc = start_process(period, wall_s, fifo, bare_cpus) if bare else None
     emulator_stats: dict[str, float] = {}
     with (
         tempfile.TemporaryDirectory() as tmp,
@@ -211,6 +213,7 @@ def realtime_run(
         "tick_cpu": tick_cpu,
         "tick_realtime": tick_realtime.summary(),
         "emulator_cpu": emulator_cpu,
+        "bare_cpu": bare_cpu,
         "status": outcome.status.value,
         "reason": outcome.reason,
         "ticks": outcome.ticks,
@@ -360,6 +363,9 @@ def main(argv: list[str] | None = None) -> int:
         default=None,
         help="realtime, udp/socketcan: pin the emulator's process to this CPU",
     )
+    parser.add_argument(
+        "--bare-cpu", type=int, default=None, help="realtime: pin the bare loop to this CPU"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     if args.mode == "lockstep":
@@ -376,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.shipped_budget,
                 args.tick_cpu,
                 args.emulator_cpu,
+                args.bare_cpu,
             ),
             args.json,
         )
