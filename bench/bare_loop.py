@@ -47,17 +47,24 @@ class BareResult(NamedTuple):
     wake_mono_s: np.ndarray
 
 
-def bare_loop(period_s: float, ticks: int) -> BareResult:
+def bare_loop(period_s: float, ticks: int, go: Event | None = None) -> BareResult:
     """Sleep to ``ticks`` absolute deadlines; return the lateness of each wake-up, the
     thread's schedstat differences per wake-up, and the number of missed periods. The
     schedstat read (one ``preadv``, as the tick loop does) is the only work besides the
     clock, so the CPU time it records is what the machine charges a thread that does
-    almost nothing."""
+    almost nothing.
+
+    ``go``: wait for it once everything is ready (the arrays written, the probe open, a
+    full collection done) and start the first deadline on it. Next to a job started at
+    the same instant, the set-up (the collection takes milliseconds with numpy loaded)
+    would otherwise compete with the job's first ticks for a CPU."""
     lateness = np.zeros(ticks)
     deadline_mono = np.zeros(ticks)
     wake_mono = np.zeros(ticks)
     cpu_us = np.full(ticks, np.nan)
     wait_us = np.full(ticks, np.nan)
+    for column in (lateness, deadline_mono, wake_mono):
+        column.fill(0.0)  # touch the pages now, not at the first wake-ups
     probe = ThreadSchedProbe()
     probed = probe.open()
     cpu_prev = probe.cpu_ns
@@ -69,6 +76,11 @@ def bare_loop(period_s: float, ticks: int) -> BareResult:
     gc.collect()
     gc.disable()
     try:
+        if go is not None:
+            go.wait()
+            if probed and probe.sample():  # the first wake-up's figures exclude the wait
+                cpu_prev = probe.cpu_ns
+                wait_prev = probe.wait_ns
         origin = monotonic()
         deadline = 0.0
         for i in range(ticks):
@@ -105,8 +117,7 @@ def _child(
     set_fifo(fifo)
     if cpus:
         os.sched_setaffinity(0, cpus)
-    go.wait()
-    conn.send(tuple(bare_loop(period_s, ticks)))
+    conn.send(tuple(bare_loop(period_s, ticks, go)))
     conn.close()
 
 
